@@ -1,0 +1,51 @@
+"""The `woi` command. Each subsystem registers its own subcommands through a `register(subparsers)`
+function in its `cli` module, so this file stays a thin dispatcher."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# (module, what it adds) — a module that fails to import (an optional extra missing) only loses its
+# subcommands, with the reason shown in `woi --help`.
+SUBCOMMAND_MODULES = (
+    "woi.sim.cli",         # woi sim …      (physics smoke run, the default main job)
+    "woi.rl.cli",          # woi train, woi export
+    "woi.eval.cli",        # woi eval
+    "woi.play",            # woi play
+    "woi.data.cli",        # woi dataset …
+    "woi.perception.cli",  # woi predictor …
+    "woi.deploy.cli",      # woi deploy …
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="woi", description=__doc__)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    missing = []
+    for name in SUBCOMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as err:
+            if err.name and (err.name == name or name.startswith(err.name + ".")):
+                continue  # not written yet
+            missing.append(f"{name}: {err}")
+            continue
+        module.register(sub)
+    if missing:
+        parser.epilog = "unavailable: " + "; ".join(missing)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
