@@ -1,0 +1,253 @@
+"""Native MuJoCo on CPU threads: N envs stepped by `mujoco.rollout` with a persistent thread pool.
+
+Why rollout: it steps every env's substeps in C++ on all threads with no Python in between; a Python
+thread pool around the GIL-free `mj_step` reached about half its rate (facts/cpu-training-probe.md,
+re-measured by benchmarks/sim_throughput.py). rollout accepts one MjModel per env, which is how each
+env gets its own tile friction, masses and motor gains.
+
+The physics state of every env lives in one numpy array in mjSTATE_FULLPHYSICS layout
+(time, qpos, qvel, ...). Quantities the policy reads are derived so that they belong to the state
+after the step: base pose/velocities and joints from qpos/qvel, joint torque from the PD law at that
+state. Foot positions, velocities and contact forces come from sensors, which rollout records during
+the last substep, i.e. one substep (≤ 10 ms) before the returned state.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+import torch
+
+from woi.assets import g1, scene
+from woi.assets.scene import SceneConfig
+from woi.sim.base import Backend, SimState
+
+_STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+MU_RANGE = (0.0, 2.0)          # accepted μ (the WoI training range is [0.1, 1.0])
+MAX_JOINT_SPEED = 200.0        # rad/s: beyond this a state is treated as exploded
+
+
+class MujocoCpuBackend(Backend):
+    def __init__(self, cfg: SceneConfig, num_envs: int, nthread: int | None = None,
+                 device: str | torch.device = "cpu", chunk_size: int | None = None) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.cfg = cfg
+        self.num_envs = num_envs
+        self.device = torch.device(device)
+        self.base_model = scene.build_model(cfg, visual=False)
+        m = self.base_model
+        self.models = [copy.copy(m) for _ in range(num_envs)]
+        self.nthread = nthread or os.cpu_count() or 1
+        self.datas = [mujoco.MjData(m) for _ in range(self.nthread)]
+        self._pool = mujoco.rollout.Rollout(nthread=self.nthread)
+        self.chunk_size = chunk_size or max(1, num_envs // (self.nthread * 4))
+
+        self.num_joints = m.nu
+        self.joint_names = tuple(cfg.actuated_joints)
+        self.qpos_adr = np.array([m.joint(j).qposadr[0] for j in self.joint_names])
+        self.qvel_adr = np.array([m.joint(j).dofadr[0] for j in self.joint_names])
+        self.tile_ids = scene.tile_geom_ids(m, cfg.tiles)
+        self.num_tiles = len(self.tile_ids)
+        self.nstate = mujoco.mj_stateSize(m, _STATE_SPEC)
+        # FULLPHYSICS layout starts with time, qpos, qvel.
+        self._qpos = slice(1, 1 + m.nq)
+        self._qvel = slice(1 + m.nq, 1 + m.nq + m.nv)
+
+        def sens(name: str) -> slice:
+            s = m.sensor(name)
+            return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
+
+        self._foot_force = [sens(n) for n in scene.FOOT_FORCE]
+        self._foot_pos = [sens(n) for n in scene.FOOT_POS]
+        self._foot_vel = [sens(n) for n in scene.FOOT_VEL]
+        self._bad_contact = [sens(f"{b}_contact").start for b in scene.TERMINATION_CONTACT_BODIES]
+
+        specs = [g1.joint_spec(j, cfg.gains) for j in self.joint_names]
+        self.nominal_kp = np.array([s.kp for s in specs])
+        self.nominal_kd = np.array([s.kd for s in specs])
+        self.effort_limit = np.array([s.effort_limit for s in specs])
+        self.kp = np.tile(self.nominal_kp, (num_envs, 1))
+        self.kd = np.tile(self.nominal_kd, (num_envs, 1))
+        self.joint_range = m.jnt_range[[m.joint(j).id for j in self.joint_names]].copy()
+
+        # Buffers reused every step (rollout with skip_checks wants exact float64 shapes).
+        nstep = cfg.decimation
+        self._control = np.zeros((num_envs, nstep, m.nu))
+        self._out_state = np.zeros((num_envs, nstep, self.nstate))
+        self._out_sens = np.zeros((num_envs, nstep, m.nsensordata))
+        self._state = np.zeros((num_envs, self.nstate))
+        self._sens = np.zeros((num_envs, m.nsensordata))
+        self._targets = np.tile(cfg.default_joint_pos(), (num_envs, 1))
+        self._unstable = np.zeros(num_envs, dtype=bool)
+
+        data = self.datas[0]
+        mujoco.mj_resetData(m, data)
+        mujoco.mj_forward(m, data)
+        mujoco.mj_getState(m, data, self._state[0], _STATE_SPEC)
+        self._state[:] = self._state[0]
+        self._sens[:] = data.sensordata
+
+    # ------------------------------------------------------------------ inputs
+    def _ids(self, env_ids) -> np.ndarray:
+        ids = torch.as_tensor(env_ids).detach().cpu().numpy().astype(np.int64).reshape(-1)
+        if ids.size and (ids.min() < 0 or ids.max() >= self.num_envs):
+            raise IndexError(f"env ids must be in [0, {self.num_envs}), got {ids.min()}..{ids.max()}")
+        return ids
+
+    @staticmethod
+    def _np(x) -> np.ndarray:
+        return torch.as_tensor(x).detach().cpu().double().numpy()
+
+    def set_friction(self, env_ids, tile_mu) -> None:
+        ids = self._ids(env_ids)
+        mu = self._np(tile_mu).reshape(len(ids), -1)
+        if mu.shape[1] != self.num_tiles:
+            raise ValueError(f"tile_mu must have {self.num_tiles} tiles per env, got shape {mu.shape}")
+        bad = ~np.isfinite(mu) | (mu < MU_RANGE[0]) | (mu > MU_RANGE[1])
+        if bad.any():
+            raise ValueError(f"friction μ must be in [{MU_RANGE[0]}, {MU_RANGE[1]}], got {mu[bad][0]!r}")
+        for i, row in zip(ids, mu):
+            self.models[i].geom_friction[self.tile_ids, 0] = row
+
+    def tile_friction(self, env_id: int) -> np.ndarray:
+        return self.models[env_id].geom_friction[self.tile_ids, 0].copy()
+
+    def set_gains(self, env_ids, kp_scale, kd_scale) -> None:
+        """Scale each env's PD gains (motor-strength randomisation): scales are (n, J) or (n, 1)."""
+        ids = self._ids(env_ids)
+        kp = self.nominal_kp * self._np(kp_scale).reshape(len(ids), -1)
+        kd = self.nominal_kd * self._np(kd_scale).reshape(len(ids), -1)
+        for i, p, d in zip(ids, np.broadcast_to(kp, (len(ids), self.num_joints)),
+                           np.broadcast_to(kd, (len(ids), self.num_joints))):
+            model = self.models[i]
+            model.actuator_gainprm[:, 0] = p
+            model.actuator_biasprm[:, 1] = -p
+            model.actuator_biasprm[:, 2] = -d
+            self.kp[i], self.kd[i] = p, d
+
+    def set_body_mass(self, env_ids, body: str, added_mass, com_shift=None) -> None:
+        """Add mass (n,) and shift the centre of mass (n, 3) of one body per env."""
+        ids = self._ids(env_ids)
+        bid = self.base_model.body(body).id
+        added = self._np(added_mass).reshape(-1)
+        shift = np.zeros((len(ids), 3)) if com_shift is None else self._np(com_shift).reshape(-1, 3)
+        for i, dm, dc in zip(ids, added, shift):
+            model = self.models[i]
+            nominal = self.base_model.body_mass[bid]
+            model.body_mass[bid] = nominal + dm
+            model.body_inertia[bid] = self.base_model.body_inertia[bid] * (nominal + dm) / nominal
+            model.body_ipos[bid] = self.base_model.body_ipos[bid] + dc
+
+    def reset(self, env_ids, base_pos, base_quat, joint_pos, base_lin_vel=None, base_ang_vel=None,
+              joint_vel=None) -> None:
+        ids = self._ids(env_ids)
+        if ids.size == 0:
+            return
+        n = len(ids)
+        qpos = np.tile(self.base_model.qpos0, (n, 1))
+        qvel = np.zeros((n, self.base_model.nv))
+        qpos[:, 0:3] = self._np(base_pos).reshape(n, 3)
+        quat = self._np(base_quat).reshape(n, 4)
+        qpos[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+        qpos[:, self.qpos_adr] = self._np(joint_pos).reshape(n, self.num_joints)
+        if base_lin_vel is not None:
+            qvel[:, 0:3] = self._np(base_lin_vel).reshape(n, 3)
+        if base_ang_vel is not None:
+            qvel[:, 3:6] = self._np(base_ang_vel).reshape(n, 3)
+        if joint_vel is not None:
+            qvel[:, self.qvel_adr] = self._np(joint_vel).reshape(n, self.num_joints)
+        if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
+            raise ValueError("reset state contains NaN or inf")
+        data = self.datas[0]
+        for k, i in enumerate(ids):
+            model = self.models[i]
+            mujoco.mj_resetData(model, data)
+            data.qpos[:] = qpos[k]
+            data.qvel[:] = qvel[k]
+            mujoco.mj_forward(model, data)
+            mujoco.mj_getState(model, data, self._state[i], _STATE_SPEC)
+            self._sens[i] = data.sensordata
+        self._targets[ids] = qpos[:, self.qpos_adr]
+        self._unstable[ids] = False
+
+    def push(self, env_ids, delta_lin_vel) -> None:
+        ids = self._ids(env_ids)
+        self._state[ids, self._qvel.start:self._qvel.start + 3] += self._np(delta_lin_vel).reshape(len(ids), 3)
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, targets) -> SimState:
+        t = self._np(targets)
+        if t.shape != (self.num_envs, self.num_joints):
+            raise ValueError(f"targets must have shape ({self.num_envs}, {self.num_joints}), got {tuple(t.shape)}")
+        bad_input = ~np.isfinite(t).all(axis=1)
+        t = np.where(bad_input[:, None], self._targets, t)   # a NaN action holds the previous targets
+        self._targets[:] = t
+        self._control[:] = t[:, None, :]
+        time_before = self._state[:, 0].copy()
+        self._pool.rollout(self.models, self.datas, self._state, self._control, skip_checks=True,
+                           nstep=self.cfg.decimation, state=self._out_state, sensordata=self._out_sens,
+                           chunk_size=self.chunk_size)
+        new_state = self._out_state[:, -1]
+        new_sens = self._out_sens[:, -1]
+        expected_time = time_before + self.cfg.decimation * self.cfg.timestep
+        # MuJoCo resets a diverging mjData itself (time goes back to 0); catch that, NaNs and explosions.
+        unstable = (~np.isfinite(new_state).all(axis=1) | ~np.isfinite(new_sens).all(axis=1)
+                    | (np.abs(new_state[:, 0] - expected_time) > 0.5 * self.cfg.timestep)
+                    | (np.abs(np.nan_to_num(new_state[:, self._qvel], nan=np.inf)) > MAX_JOINT_SPEED).any(axis=1)
+                    | bad_input)
+        good = ~unstable
+        self._state[good] = new_state[good]
+        self._sens[good] = new_sens[good]
+        self._unstable = unstable   # unstable envs keep their last good state until the env resets them
+        return self.state()
+
+    # ------------------------------------------------------------------ outputs
+    def state(self) -> SimState:
+        s, sens = self._state, self._sens
+        qpos, qvel = s[:, self._qpos], s[:, self._qvel]
+        q, qd = qpos[:, self.qpos_adr], qvel[:, self.qvel_adr]
+        torque = np.clip(self.kp * (self._targets - q) - self.kd * qd, -self.effort_limit, self.effort_limit)
+        foot_raw = np.stack([sens[:, sl] for sl in self._foot_force], axis=1)   # (N, F, 4): found, force
+        quat = qpos[:, 3:7]
+        # Free-joint qvel[3:6] is the angular velocity in the body frame: what the pelvis IMU measures.
+        as_t = lambda x, dtype=torch.float32: torch.as_tensor(np.ascontiguousarray(x), dtype=dtype, device=self.device)  # noqa: E731
+        return SimState(
+            base_pos=as_t(qpos[:, 0:3]),
+            base_quat=as_t(quat),
+            base_lin_vel=as_t(qvel[:, 0:3]),
+            base_ang_vel=as_t(qvel[:, 3:6]),
+            joint_pos=as_t(q),
+            joint_vel=as_t(qd),
+            joint_torque=as_t(torque),
+            foot_pos=as_t(np.stack([sens[:, sl] for sl in self._foot_pos], axis=1)),
+            foot_vel=as_t(np.stack([sens[:, sl] for sl in self._foot_vel], axis=1)),
+            foot_force=as_t(-foot_raw[..., 1:4]),   # the sensor reports the foot's force on the floor
+            foot_contact=as_t(foot_raw[..., 0] > 0, torch.bool),
+            bad_contact=as_t((sens[:, self._bad_contact] > 0).any(axis=1), torch.bool),
+            unstable=as_t(self._unstable, torch.bool),
+            time=as_t(s[:, 0]),
+        )
+
+    def close(self) -> None:
+        self._pool.close()
+
+    def __del__(self) -> None:
+        try:
+            self._pool.close()
+        except Exception:
+            pass
+
+
+def make_backend(cfg: SceneConfig, num_envs: int, backend: str = "mujoco_cpu", **kwargs) -> Backend:
+    """Backend factory by name."""
+    if backend == "mujoco_cpu":
+        return MujocoCpuBackend(cfg, num_envs, **kwargs)
+    if backend == "mujoco_warp":
+        from woi.sim.mujoco_warp import MujocoWarpBackend  # noqa: PLC0415 — optional, GPU
+        return MujocoWarpBackend(cfg, num_envs, **kwargs)
+    raise ValueError(f"unknown backend {backend!r}; choose 'mujoco_cpu' or 'mujoco_warp'")
