@@ -1,0 +1,368 @@
+"""Evaluation metrics of the paper (§4, eqs. 10–13, and Table 1's T_trial) on recorded episodes.
+
+Data contract — what the runner that steps the env must fill in
+=================================================================
+The runner records N episodes of one scenario for T ≤ ``EvalThresholds.episode_steps`` control
+steps and hands an ``EpisodeBatch`` of numpy arrays (torch tensors: ``.cpu().numpy()``) to
+``evaluate(batch, thresholds, scenario=name)``:
+
+* ``base_pos`` (N, T, 3) float — world position of the base (pelvis) **after** control step t
+  (time (t+1)·dt), recorded *before* any auto-reset of that env, so the step on which an episode
+  terminates holds the terminal state, not the next episode's first one. The floor is flat at
+  ``EvalThresholds.floor_height_m``; robots start facing +x (the command's direction).
+* ``fell`` (N, T) bool — the env's own termination-by-failure flag at step t (e.g. non-foot
+  contact). Metrics OR it with the thresholds' height and tilt tests, so it may be all False when
+  the env terminates on nothing else. After the first fall the episode is over: later steps are
+  ignored whatever they hold (the runner may keep stepping the reset env).
+* ``foot_vel`` (N, T, F, 3) float — world linear velocity of each foot (the sole / contact site).
+* ``foot_contact`` (N, T, F) bool — vertical foot contact force > ``contact_force_n``; build it
+  with ``contact_from_force(force_z, thresholds)`` so the threshold is the printed one.
+* ``dt`` float — the control period (must equal ``thresholds.dt``, 0.02 s for 50 Hz; a sim dt
+  here is an error).
+* optional ``start_pos`` (N, 3) — base position at reset (time 0). Without it ``base_pos[:, 0]`` is
+  the start, which loses one step (~2 cm at 1 m/s) of progress.
+* optional ``alive_mask`` (N, T) bool — True on the steps that belong to the episode; must be a
+  prefix (True… then False…). For episodes the runner stopped recording early.
+* optional ``base_tilt`` (N, T) rad — angle of the body z axis from world up
+  (``tilt_from_projected_gravity``); enables the tilt fall test.
+* optional ``mu_contact``, ``mu_est``, ``mu_pred`` (N, T) — ground-truth contact friction, the
+  estimator output and the predictor output; only plots use them.
+
+Definitions (the thresholds are ``EvalThresholds``; ``describe()`` prints them)
+-------------------------------------------------------------------------------
+* An episode ends at its first fall (env flag, base height < h_fall, or tilt > limit), else at
+  its last recorded step. Its *alive* steps are those up to and including that end step.
+* f_i (fell): a fall on any alive step.
+* d_i: the furthest +x progress of the base from the start over the alive steps (for a fallen run,
+  up to the moment of the fall). "Furthest" rather than "final" keeps eqs. 11 and 12 consistent:
+  a run that crossed 5 m and slid back is a success, not stuck.
+* success (eq. 11): d_i ≥ d_target within the time limit. Choice: with the default
+  ``success_requires_survival=True`` a success must also not fall during the episode. The paper's
+  Tables 2 and 3 have E_succ + E_stuck = E_surv in every cell (e.g. DWL 1.0→0.1: 0.8 + 46.5 = 47.3),
+  which only holds if no fallen run counted as a success; with this choice every run is exactly one
+  of fall / success / stuck. ``success_requires_survival=False`` counts a run that reached d_target
+  before it fell (eq. 11 read literally).
+* stuck (eq. 12): d_i < d_target and no fall.
+* slip (eq. 13): a foot in contact whose horizontal (xy) speed exceeds v_slip, on an alive step.
+  E_slip pools slip and contact counts over all feet, steps and episodes (the eq.'s ratio of sums);
+  ``E_slip_episode_mean`` is the mean of the per-episode ratios, for comparison.
+* T_trial: time (t+1)·dt of the first step with progress ≥ d_target, mean over successful runs.
+* truncated: a run that neither fell nor lasted ``episode_steps`` steps; it is judged on the steps
+  it has, and counted in ``ScenarioResult.n_truncated`` so a short recording is visible.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from woi.eval.config import EvalThresholds
+
+
+class EpisodeBatchError(ValueError):
+    """Recorded arrays that do not satisfy the data contract."""
+
+
+def contact_from_force(force_z: np.ndarray, thresholds: EvalThresholds) -> np.ndarray:
+    """Foot contact flags from vertical contact forces (N) with the configured threshold."""
+    return np.asarray(force_z, dtype=float) > thresholds.contact_force_n
+
+
+def tilt_from_projected_gravity(projected_gravity: np.ndarray) -> np.ndarray:
+    """Base tilt (rad) from gravity in the body frame (…, 3); upright gives (0, 0, -1) → 0 rad."""
+    g = np.asarray(projected_gravity, dtype=float)
+    norm = np.linalg.norm(g, axis=-1)
+    cos = np.clip(-g[..., 2] / np.maximum(norm, 1e-12), -1.0, 1.0)
+    return np.arccos(cos)
+
+
+def _first_true(mask: np.ndarray) -> np.ndarray:
+    """Index of the first True along the last axis, -1 where there is none."""
+    idx = np.argmax(mask, axis=-1)
+    return np.where(mask.any(axis=-1), idx, -1)
+
+
+@dataclass
+class EpisodeBatch:
+    """N recorded episodes of one scenario over T control steps (see the module docstring)."""
+
+    base_pos: np.ndarray
+    fell: np.ndarray
+    foot_vel: np.ndarray
+    foot_contact: np.ndarray
+    dt: float
+    start_pos: np.ndarray | None = None
+    alive_mask: np.ndarray | None = None
+    base_tilt: np.ndarray | None = None
+    mu_contact: np.ndarray | None = None
+    mu_est: np.ndarray | None = None
+    mu_pred: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.base_pos = np.asarray(self.base_pos, dtype=float)
+        if self.base_pos.ndim != 3 or self.base_pos.shape[2] != 3:
+            raise EpisodeBatchError(f"base_pos must be (N, T, 3), got shape {self.base_pos.shape}")
+        n, t, _ = self.base_pos.shape
+        if n < 1 or t < 1:
+            raise EpisodeBatchError(f"base_pos holds no episode or no step: shape {self.base_pos.shape}")
+        self.fell = self._bool("fell", self.fell, (n, t))
+        self.foot_contact = self._bool("foot_contact", self.foot_contact, None)
+        if self.foot_contact.ndim != 3 or self.foot_contact.shape[:2] != (n, t):
+            raise EpisodeBatchError(
+                f"foot_contact must be (N={n}, T={t}, F), got shape {self.foot_contact.shape}"
+            )
+        f = self.foot_contact.shape[2]
+        self.foot_vel = np.asarray(self.foot_vel, dtype=float)
+        if self.foot_vel.shape != (n, t, f, 3):
+            raise EpisodeBatchError(
+                f"foot_vel must be (N={n}, T={t}, F={f}, 3), got shape {self.foot_vel.shape}"
+            )
+        if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
+            raise EpisodeBatchError(f"dt={self.dt!r} must be a positive number of seconds")
+        self.dt = float(self.dt)
+        if self.start_pos is not None:
+            self.start_pos = np.asarray(self.start_pos, dtype=float)
+            if self.start_pos.shape != (n, 3):
+                raise EpisodeBatchError(f"start_pos must be (N={n}, 3), got {self.start_pos.shape}")
+            if not np.isfinite(self.start_pos).all():
+                raise EpisodeBatchError("start_pos holds NaN or inf")
+        if self.alive_mask is not None:
+            self.alive_mask = self._bool("alive_mask", self.alive_mask, (n, t))
+            # A prefix: once False, never True again (no False→True step).
+            bad = np.flatnonzero((~self.alive_mask[:, :-1] & self.alive_mask[:, 1:]).any(axis=1))
+            if bad.size:
+                raise EpisodeBatchError(
+                    f"alive_mask must be True on a prefix of steps then False; episode {bad[0]} "
+                    "becomes alive again after ending"
+                )
+            empty = np.flatnonzero(~self.alive_mask[:, 0])
+            if empty.size:
+                raise EpisodeBatchError(f"alive_mask: episode {empty[0]} has no alive step")
+        for name in ("base_tilt", "mu_contact", "mu_est", "mu_pred"):
+            value = getattr(self, name)
+            if value is not None:
+                value = np.asarray(value, dtype=float)
+                if value.shape != (n, t):
+                    raise EpisodeBatchError(f"{name} must be (N={n}, T={t}), got {value.shape}")
+                setattr(self, name, value)
+
+    @staticmethod
+    def _bool(name: str, value, shape) -> np.ndarray:
+        arr = np.asarray(value)
+        if arr.dtype != bool:
+            if not np.isin(arr, (0, 1)).all():
+                raise EpisodeBatchError(f"{name} must be boolean (or 0/1), got values outside 0/1")
+            arr = arr.astype(bool)
+        if shape is not None and arr.shape != shape:
+            raise EpisodeBatchError(f"{name} must have shape {shape}, got {arr.shape}")
+        return arr
+
+    @property
+    def n_episodes(self) -> int:
+        return self.base_pos.shape[0]
+
+    @property
+    def n_steps(self) -> int:
+        return self.base_pos.shape[1]
+
+    @property
+    def n_feet(self) -> int:
+        return self.foot_contact.shape[2]
+
+    def start(self) -> np.ndarray:
+        return self.base_pos[:, 0] if self.start_pos is None else self.start_pos
+
+
+def episode_extent(batch: EpisodeBatch, thresholds: EvalThresholds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(alive (N,T), fell (N,), end_step (N,))``: the steps of each episode and how it ended."""
+    n, t = batch.n_episodes, batch.n_steps
+    recorded = np.ones((n, t), bool) if batch.alive_mask is None else batch.alive_mask
+    height = batch.base_pos[..., 2] - thresholds.floor_height_m
+    # NaN height compares False: a NaN state is caught by the finiteness check below, not as a fall.
+    fall = batch.fell | (height < thresholds.fall_height_m)
+    if batch.base_tilt is not None:
+        fall = fall | (batch.base_tilt > thresholds.fall_tilt_rad)
+    fall &= recorded
+    first_fall = _first_true(fall)
+    fell = first_fall >= 0
+    last_recorded = recorded.sum(axis=1) - 1
+    end_step = np.where(fell, first_fall, last_recorded)
+    alive = np.arange(t)[None, :] <= end_step[:, None]
+    return alive, fell, end_step
+
+
+@dataclass
+class EpisodeMetrics:
+    """Per-episode outcomes; concatenate shards with ``concat`` before ``summarize``."""
+
+    fell: np.ndarray  # (N,) bool
+    end_step: np.ndarray  # (N,) int, last alive step
+    distance: np.ndarray  # (N,) d_i, furthest +x progress (m)
+    final_distance: np.ndarray  # (N,) progress at the end step (m)
+    reached: np.ndarray  # (N,) bool, progress ≥ d_target on an alive step
+    reach_time: np.ndarray  # (N,) s, first time progress ≥ d_target, NaN if never
+    success: np.ndarray  # (N,) bool
+    stuck: np.ndarray  # (N,) bool
+    truncated: np.ndarray  # (N,) bool, neither fell nor lasted episode_steps
+    slip_steps: np.ndarray  # (N,) int, foot-steps in contact and slipping
+    contact_steps: np.ndarray  # (N,) int, foot-steps in contact
+
+    @classmethod
+    def concat(cls, parts: list["EpisodeMetrics"]) -> "EpisodeMetrics":
+        if not parts:
+            raise ValueError("EpisodeMetrics.concat needs at least one part")
+        return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)})
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.fell.shape[0])
+
+    def summarize(self, scenario: str = "") -> "ScenarioResult":
+        n = self.n_episodes
+        pct = lambda mask: 100.0 * float(np.count_nonzero(mask)) / n  # noqa: E731
+        contacts = int(self.contact_steps.sum())
+        slips = int(self.slip_steps.sum())
+        has_contact = self.contact_steps > 0
+        per_episode = self.slip_steps[has_contact] / self.contact_steps[has_contact]
+        trial = self.reach_time[self.success]
+        return ScenarioResult(
+            scenario=scenario,
+            n_episodes=n,
+            E_surv=pct(~self.fell),
+            E_succ=pct(self.success),
+            E_stuck=pct(self.stuck),
+            E_slip=100.0 * slips / contacts if contacts else math.nan,
+            E_slip_episode_mean=100.0 * float(per_episode.mean()) if per_episode.size else math.nan,
+            E_fall=pct(self.fell),
+            T_trial=float(trial.mean()) if trial.size else math.nan,
+            T_trial_std=float(trial.std()) if trial.size else math.nan,
+            mean_distance=float(self.distance.mean()),
+            slip_steps=slips,
+            contact_steps=contacts,
+            n_truncated=int(np.count_nonzero(self.truncated)),
+        )
+
+
+@dataclass
+class ScenarioResult:
+    """The paper's metrics for one method on one scenario; rates in percent, times in seconds."""
+
+    scenario: str
+    n_episodes: int
+    E_surv: float
+    E_succ: float
+    E_stuck: float
+    E_slip: float
+    E_slip_episode_mean: float
+    E_fall: float
+    T_trial: float
+    T_trial_std: float
+    mean_distance: float
+    slip_steps: int
+    contact_steps: int
+    n_truncated: int
+
+    @property
+    def N(self) -> int:  # noqa: N802 — the paper's symbol
+        return self.n_episodes
+
+    def to_dict(self) -> dict:
+        """JSON-ready: NaN becomes None."""
+        out = asdict(self)
+        return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in out.items()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ScenarioResult":
+        names = {f.name for f in fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise ValueError(f"ScenarioResult.from_dict: unknown keys {sorted(unknown)}")
+        return cls(**{k: (math.nan if v is None else v) for k, v in data.items()})
+
+
+def episode_metrics(batch: EpisodeBatch, thresholds: EvalThresholds) -> EpisodeMetrics:
+    """Per-episode outcomes of a batch under the given thresholds."""
+    if abs(batch.dt - thresholds.dt) > 1e-9 * max(1.0, thresholds.dt):
+        raise EpisodeBatchError(
+            f"batch dt={batch.dt} s differs from the evaluation's control period "
+            f"{thresholds.dt} s ({thresholds.control_hz:g} Hz); record one row per control step"
+        )
+    if batch.n_steps > thresholds.episode_steps:
+        raise EpisodeBatchError(
+            f"batch has T={batch.n_steps} steps, more than the episode length "
+            f"{thresholds.episode_steps}; the time limit would not hold"
+        )
+    alive, fell, end_step = episode_extent(batch, thresholds)
+    n = batch.n_episodes
+    rows = np.arange(n)
+
+    pos = batch.base_pos
+    bad_pos = ~np.isfinite(pos).all(axis=2) & alive
+    if bad_pos.any():
+        i, t = np.argwhere(bad_pos)[0]
+        raise EpisodeBatchError(f"base_pos is NaN/inf on an alive step (episode {i}, step {t})")
+
+    progress = pos[..., 0] - batch.start()[:, None, 0]
+    distance = np.where(alive, progress, -np.inf).max(axis=1)
+    final_distance = progress[rows, end_step]
+    reached_steps = alive & (progress >= thresholds.target_distance_m)
+    reach_step = _first_true(reached_steps)
+    reached = reach_step >= 0
+    reach_time = np.where(reached, (reach_step + 1) * batch.dt, np.nan)
+    if thresholds.success_requires_survival:
+        success = reached & ~fell
+    else:
+        # Reached on or before the fall step (every alive step is ≤ the fall step).
+        success = reached
+    stuck = (distance < thresholds.target_distance_m) & ~fell
+    truncated = ~fell & (end_step + 1 < thresholds.episode_steps)
+
+    contact = batch.foot_contact & alive[:, :, None]
+    speed = np.linalg.norm(batch.foot_vel[..., :2], axis=-1)
+    bad_vel = contact & ~np.isfinite(speed)
+    if bad_vel.any():
+        i, t, j = np.argwhere(bad_vel)[0]
+        raise EpisodeBatchError(
+            f"foot_vel is NaN/inf for a foot in contact (episode {i}, step {t}, foot {j})"
+        )
+    with np.errstate(invalid="ignore"):
+        slipping = contact & (speed > thresholds.slip_speed_mps)
+
+    return EpisodeMetrics(
+        fell=fell,
+        end_step=end_step.astype(int),
+        distance=distance,
+        final_distance=final_distance,
+        reached=reached,
+        reach_time=reach_time,
+        success=success,
+        stuck=stuck,
+        truncated=truncated,
+        slip_steps=slipping.sum(axis=(1, 2)).astype(int),
+        contact_steps=contact.sum(axis=(1, 2)).astype(int),
+    )
+
+
+def evaluate(batch: EpisodeBatch, thresholds: EvalThresholds, scenario: str = "") -> ScenarioResult:
+    """E_surv, E_succ, E_stuck, E_slip (percent), T_trial (s) and N for one scenario."""
+    return episode_metrics(batch, thresholds).summarize(scenario)
+
+
+def contact_foot_speed(
+    batch: EpisodeBatch, thresholds: EvalThresholds, reduce: str = "mean"
+) -> np.ndarray:
+    """Tangential (xy) speed of the feet in contact per step, (N, T): the ``reduce`` ("mean" or
+    "max") over the feet in contact; NaN where no foot is in contact or the episode has ended.
+    This is the quantity of the paper's Figs. 3 and 5."""
+    if reduce not in ("mean", "max"):
+        raise ValueError(f"reduce={reduce!r}: expected 'mean' or 'max'")
+    alive, _, _ = episode_extent(batch, thresholds)
+    contact = batch.foot_contact & alive[:, :, None]
+    speed = np.linalg.norm(batch.foot_vel[..., :2], axis=-1)
+    masked = np.where(contact, speed, np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows are the intended NaN
+        return np.nanmean(masked, axis=2) if reduce == "mean" else np.nanmax(masked, axis=2)

@@ -1,0 +1,247 @@
+"""Metrics (eqs. 10–13, T_trial) on hand-made trajectories with hand-computed expected values."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from woi.eval.config import EvalThresholds
+from woi.eval.metrics import (
+    EpisodeBatch,
+    EpisodeBatchError,
+    EpisodeMetrics,
+    ScenarioResult,
+    contact_foot_speed,
+    contact_from_force,
+    episode_metrics,
+    evaluate,
+    tilt_from_projected_gravity,
+)
+
+DT = 0.02
+# Small protocol for hand-made runs: 10 steps at 50 Hz, 1 m target, v_slip 0.15 m/s.
+TH = EvalThresholds(episode_steps=10, control_hz=50.0, target_distance_m=1.0, slip_speed_mps=0.15)
+STAND = 0.78  # G1 pelvis height when standing
+
+
+def _batch(xs, zs=None, fell=None, alive_mask=None, n_feet=2, **kw) -> EpisodeBatch:
+    xs = np.asarray(xs, dtype=float)
+    n, t = xs.shape
+    pos = np.zeros((n, t, 3))
+    pos[..., 0] = xs
+    pos[..., 2] = STAND if zs is None else zs
+    return EpisodeBatch(
+        base_pos=pos,
+        fell=np.zeros((n, t), bool) if fell is None else fell,
+        foot_vel=kw.pop("foot_vel", np.zeros((n, t, n_feet, 3))),
+        foot_contact=kw.pop("foot_contact", np.ones((n, t, n_feet), bool)),
+        dt=DT,
+        start_pos=kw.pop("start_pos", np.zeros((n, 3))),
+        alive_mask=alive_mask,
+        **kw,
+    )
+
+
+def _outcome_runs():
+    """Five runs of 10 steps, one of each kind (see the comments), with a 1 m target."""
+    steps = np.arange(1, 11)
+    xs = np.stack(
+        [
+            0.2 * steps,  # 0 success: progress 1.0 m first at step index 4 → T_trial 5·0.02 = 0.10 s
+            0.05 * steps,  # 1 stuck: reaches 0.5 m, never falls
+            0.2 * steps,  # 2 fall by height at step 3 (d_i = 0.8 m); later progress is ignored
+            0.25 * steps,  # 3 reaches 1.0 m at step 3 (0.08 s), env fall flag at step 6
+            np.where(steps <= 5, 0.1 * steps, 10.0),  # 4 recorded for 5 steps only, then garbage
+        ]
+    )
+    zs = np.full(xs.shape, STAND)
+    zs[2, 3:] = 0.30  # pelvis on the floor from step 3
+    fell = np.zeros(xs.shape, bool)
+    fell[3, 6] = True
+    alive = np.ones(xs.shape, bool)
+    alive[4, 5:] = False
+    return _batch(xs, zs=zs, fell=fell, alive_mask=alive)
+
+
+def test_fall_stuck_success_and_truncation():
+    m = episode_metrics(_outcome_runs(), TH)
+    assert m.fell.tolist() == [False, False, True, True, False]
+    assert m.end_step.tolist() == [9, 9, 3, 6, 4]
+    np.testing.assert_allclose(m.distance, [2.0, 0.5, 0.8, 1.75, 0.5])
+    assert m.success.tolist() == [True, False, False, False, False]
+    assert m.stuck.tolist() == [False, True, False, False, True]
+    assert m.truncated.tolist() == [False, False, False, False, True]
+    np.testing.assert_allclose(m.reach_time, [0.10, np.nan, np.nan, 0.08, np.nan])
+
+    r = m.summarize("mu=0.1")
+    assert r.n_episodes == r.N == 5
+    assert r.E_surv == pytest.approx(60.0)
+    assert r.E_fall == pytest.approx(40.0)
+    assert r.E_succ == pytest.approx(20.0)
+    assert r.E_stuck == pytest.approx(40.0)
+    # The paper's identity: every run is exactly one of fall / success / stuck.
+    assert r.E_succ + r.E_stuck == pytest.approx(r.E_surv)
+    assert r.T_trial == pytest.approx(0.10)
+    assert r.n_truncated == 1
+    assert r.mean_distance == pytest.approx((2.0 + 0.5 + 0.8 + 1.75 + 0.5) / 5)
+
+
+def test_success_before_fall_when_survival_not_required():
+    th = EvalThresholds(**{**TH.to_dict(), "success_requires_survival": False})
+    r = evaluate(_outcome_runs(), th)
+    assert r.E_succ == pytest.approx(40.0)  # runs 0 and 3
+    assert r.E_stuck == pytest.approx(40.0)
+    assert r.T_trial == pytest.approx((0.10 + 0.08) / 2)
+
+
+def test_alive_mask_truncation_ignores_later_steps():
+    """Garbage after the mask (x = 10 m, NaN, fall flags, fast slipping feet) changes nothing."""
+    xs = np.tile(0.1 * np.arange(1, 11), (1, 1))
+    alive = np.zeros((1, 10), bool)
+    alive[0, :4] = True
+    xs[0, 4:] = np.nan
+    fell = np.zeros((1, 10), bool)
+    fell[0, 7] = True
+    vel = np.zeros((1, 10, 2, 3))
+    vel[0, 4:, :, 0] = 3.0
+    m = episode_metrics(_batch(xs, fell=fell, alive_mask=alive, foot_vel=vel), TH)
+    assert not m.fell[0] and m.stuck[0] and m.truncated[0]
+    assert m.distance[0] == pytest.approx(0.4)
+    assert m.contact_steps[0] == 4 * 2 and m.slip_steps[0] == 0
+
+
+def test_slip_counted_only_in_contact_and_above_threshold():
+    """Pooled E_slip (eq. 13) vs the per-episode mean, by hand:
+    run 0: foot 0 in contact 4 steps, xy speeds 0, 0.3, 0.1, 0.2 → 2 slips / 4 contacts; foot 1 swings
+           at 1 m/s, never in contact → nothing; a large vertical speed in contact is not tangential.
+    run 1: falls at step 1; foot 0 in contact on steps 0–1 at 0.16 m/s → 2 slips; foot 1 in contact
+           on step 0 at 0.14 m/s (below 0.15) → 1 contact, no slip; steps 2–3 (after the fall) slide
+           at 5 m/s in contact and are ignored.
+    pooled 4/7 = 57.14 %; per-episode mean (2/4 + 2/3)/2 = 58.33 %."""
+    n, t, f = 2, 4, 2
+    vel = np.zeros((n, t, f, 3))
+    contact = np.zeros((n, t, f), bool)
+    contact[0, :, 0] = True
+    vel[0, :, 0, 0] = [0.0, 0.3, 0.1, 0.2]
+    vel[0, 2, 0, 2] = 0.9  # vertical, in contact: not a slip
+    vel[0, :, 1, 0] = 1.0  # swing foot
+    contact[1, :2, 0] = True
+    vel[1, :2, 0, :2] = [0.16 / math.sqrt(2)] * 2  # 0.16 m/s diagonal: both xy components count
+    contact[1, 0, 1] = True
+    vel[1, 0, 1, 1] = 0.14
+    contact[1, 2:, :] = True
+    vel[1, 2:, :, 0] = 5.0
+    fell = np.zeros((n, t), bool)
+    fell[1, 1] = True
+    th = EvalThresholds(episode_steps=4, control_hz=50.0, target_distance_m=1.0, slip_speed_mps=0.15)
+    batch = _batch(np.zeros((n, t)), fell=fell, foot_vel=vel, foot_contact=contact)
+    m = episode_metrics(batch, th)
+    assert m.slip_steps.tolist() == [2, 2]
+    assert m.contact_steps.tolist() == [4, 3]
+    r = m.summarize()
+    assert r.E_slip == pytest.approx(100.0 * 4 / 7)
+    assert r.E_slip_episode_mean == pytest.approx(100.0 * (2 / 4 + 2 / 3) / 2)
+    # A higher threshold removes the 0.16 and 0.2 slips, leaving only the 0.3 one.
+    th_hi = EvalThresholds(**{**th.to_dict(), "slip_speed_mps": 0.25})
+    assert episode_metrics(batch, th_hi).slip_steps.tolist() == [1, 0]
+
+    speed = contact_foot_speed(batch, th)
+    np.testing.assert_allclose(speed[0], [0.0, 0.3, 0.1, 0.2])
+    np.testing.assert_allclose(speed[1, :2], [(0.16 + 0.14) / 2, 0.16])
+    assert np.isnan(speed[1, 2:]).all()  # after the fall
+    speed_max = contact_foot_speed(batch, th, reduce="max")
+    assert speed_max[1, 0] == pytest.approx(0.16)
+
+
+def test_no_contact_gives_nan_speed_and_nan_slip():
+    batch = _batch(np.zeros((1, 3)), foot_contact=np.zeros((1, 3, 2), bool))
+    th = EvalThresholds(episode_steps=3, target_distance_m=1.0)
+    assert np.isnan(contact_foot_speed(batch, th)).all()
+    assert math.isnan(evaluate(batch, th).E_slip)
+
+
+def test_tilt_fall_and_projected_gravity():
+    g = np.array([[0.0, 0.0, -1.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(tilt_from_projected_gravity(g), [0.0, math.pi / 2, math.pi])
+    tilt = np.zeros((1, 5))
+    tilt[0, 2] = math.radians(80.0)  # beyond the 70° limit at step 2
+    m = episode_metrics(_batch(np.zeros((1, 5)), base_tilt=tilt), EvalThresholds(episode_steps=5))
+    assert m.fell[0] and m.end_step[0] == 2
+    tilt[0, 2] = math.radians(60.0)
+    assert not episode_metrics(_batch(np.zeros((1, 5)), base_tilt=tilt), EvalThresholds(episode_steps=5)).fell[0]
+
+
+def test_success_by_furthest_progress_and_start_offset():
+    """A run that crosses the target and slides back is a success; progress is from start_pos."""
+    xs = np.array([[3.2, 3.7, 4.1, 3.9, 3.8]])  # start at x = 3 m: progress 0.2, 0.7, 1.1, 0.9, 0.8
+    th = EvalThresholds(episode_steps=5, target_distance_m=1.0)
+    m = episode_metrics(_batch(xs, start_pos=np.array([[3.0, 0.0, STAND]])), th)
+    assert m.success[0] and not m.stuck[0]
+    assert m.distance[0] == pytest.approx(1.1) and m.final_distance[0] == pytest.approx(0.8)
+    assert m.reach_time[0] == pytest.approx(3 * DT)
+    # Without start_pos the first recorded position is the start (progress 0.9 m at most): stuck.
+    batch = _batch(xs, start_pos=None)
+    assert episode_metrics(batch, th).stuck[0]
+
+
+def test_shards_concat_like_one_batch():
+    whole = episode_metrics(_outcome_runs(), TH)
+    b = _outcome_runs()
+    parts = []
+    for sl in (slice(0, 2), slice(2, 5)):
+        part = EpisodeBatch(
+            base_pos=b.base_pos[sl], fell=b.fell[sl], foot_vel=b.foot_vel[sl],
+            foot_contact=b.foot_contact[sl], dt=b.dt, start_pos=b.start_pos[sl],
+            alive_mask=b.alive_mask[sl],
+        )
+        parts.append(episode_metrics(part, TH))
+    assert EpisodeMetrics.concat(parts).summarize() == whole.summarize()
+
+
+def test_result_json_round_trip_keeps_nan():
+    r = evaluate(_batch(np.zeros((2, 10))), TH, scenario="mu=0.3")
+    assert math.isnan(r.T_trial)
+    d = r.to_dict()
+    assert d["T_trial"] is None and d["scenario"] == "mu=0.3"
+    back = ScenarioResult.from_dict(d)
+    assert math.isnan(back.T_trial) and back.E_stuck == 100.0
+
+
+def test_contact_from_force_uses_threshold():
+    th = EvalThresholds(contact_force_n=5.0)
+    assert contact_from_force(np.array([0.0, 4.9, 5.0, 5.1, 300.0]), th).tolist() == [
+        False, False, False, True, True
+    ]
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (dict(dt=0.005), "control period"),
+        (dict(steps=11), "more than the episode length"),
+        (dict(nan_alive=True), "NaN/inf on an alive step"),
+    ],
+)
+def test_contract_violations_raise(change, match):
+    t = change.get("steps", 10)
+    xs = np.zeros((1, t))
+    if change.get("nan_alive"):
+        xs[0, 3] = np.nan
+    batch = _batch(xs)
+    if "dt" in change:
+        batch.dt = change["dt"]
+    with pytest.raises(EpisodeBatchError, match=match):
+        episode_metrics(batch, TH)
+
+
+def test_bad_shapes_and_masks_raise():
+    with pytest.raises(EpisodeBatchError, match="foot_vel must be"):
+        _batch(np.zeros((2, 4)), foot_vel=np.zeros((2, 4, 3, 3)))
+    with pytest.raises(EpisodeBatchError, match="prefix"):
+        _batch(np.zeros((1, 4)), alive_mask=np.array([[True, False, True, False]]))
+    with pytest.raises(EpisodeBatchError, match="boolean"):
+        _batch(np.zeros((1, 4)), fell=np.full((1, 4), 0.5))
+    with pytest.raises(EpisodeBatchError, match="base_pos must be"):
+        EpisodeBatch(np.zeros((4, 3)), np.zeros(4, bool), np.zeros((4, 2, 3)), np.ones((4, 2), bool), DT)
