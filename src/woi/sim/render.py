@@ -1,0 +1,92 @@
+"""Offscreen MuJoCo rendering that works headless.
+
+MuJoCo picks its OpenGL backend from MUJOCO_GL *when `mujoco` is first imported*, so this module
+sets it before importing mujoco: EGL (Debian: libegl1 + libgl1-mesa-dri, Mesa's llvmpipe renders
+on the CPU where there is no GPU) is preferred, OSMesa (libosmesa6) is the fallback. Import this
+module before anything else imports mujoco when rendering matters, or export MUJOCO_GL yourself.
+Measured on the project's CPU machine: egl works, osmesa is not installed there.
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import os
+import sys
+
+# What each backend needs, for the error message.
+_APT = {"egl": "libegl1 libgl1-mesa-dri", "osmesa": "libosmesa6", "glfw": "libglfw3 (and a display)"}
+
+
+def _pick_backend() -> str:
+    if ctypes.util.find_library("EGL"):
+        return "egl"
+    if ctypes.util.find_library("OSMesa"):
+        return "osmesa"
+    return "egl"  # fails later with an error that names the packages
+
+
+if "MUJOCO_GL" not in os.environ and "mujoco" not in sys.modules:
+    os.environ["MUJOCO_GL"] = _pick_backend()
+
+import mujoco  # noqa: E402  (must follow the MUJOCO_GL choice above)
+import numpy as np  # noqa: E402
+
+
+class RenderError(RuntimeError):
+    """Offscreen rendering could not start; the message says which package or setting is missing."""
+
+
+def gl_backend() -> str:
+    """The backend mujoco was imported with ('' means glfw, which needs a display)."""
+    try:
+        from mujoco.rendering.classic import gl_context
+
+        return gl_context._MUJOCO_GL or "glfw"
+    except ImportError:  # other mujoco layouts: trust the environment
+        return os.environ.get("MUJOCO_GL", "glfw") or "glfw"
+
+
+class Renderer:
+    """A small wrapper over `mujoco.Renderer`: RGB uint8 frames from a named or free camera, texture
+    re-upload after editing `model.tex_data`, and explicit close (EGL contexts released at
+    interpreter exit raise noisy errors, so `close()` / the context manager release them early)."""
+
+    def __init__(self, model: mujoco.MjModel, height: int = 96, width: int = 96):
+        if height > model.vis.global_.offheight or width > model.vis.global_.offwidth:
+            raise RenderError(
+                f"image {height}×{width} exceeds the model's offscreen buffer "
+                f"{model.vis.global_.offheight}×{model.vis.global_.offwidth}; raise <visual><global "
+                "offwidth/offheight>"
+            )
+        backend = gl_backend()
+        try:
+            self._r = mujoco.Renderer(model, height=height, width=width)
+        except Exception as err:  # the GL libraries report failures in many exception types
+            hint = _APT.get(backend, "an OpenGL driver")
+            raise RenderError(
+                f"offscreen rendering with MUJOCO_GL={backend} failed ({type(err).__name__}: {err}). "
+                f"Install the Debian packages `{hint}` (apt-get install {hint}), or set MUJOCO_GL to "
+                "egl/osmesa before mujoco is first imported."
+            ) from err
+        self.model = model
+        self.height, self.width = height, width
+
+    def upload_texture(self, texid: int) -> None:
+        """Send `model.tex_data` of texture `texid` to the GPU context after editing it in place."""
+        mujoco.mjr_uploadTexture(self.model, self._r._mjr_context, texid)
+
+    def render(self, data: mujoco.MjData, camera: str | int | mujoco.MjvCamera = -1) -> np.ndarray:
+        """One RGB frame (H×W×3 uint8) from `camera` (name, id, or a free MjvCamera)."""
+        self._r.update_scene(data, camera=camera)
+        return self._r.render().copy()
+
+    def close(self) -> None:
+        if getattr(self, "_r", None) is not None:
+            self._r.close()
+            self._r = None
+
+    def __enter__(self) -> "Renderer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
