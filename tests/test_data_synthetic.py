@@ -1,0 +1,56 @@
+"""Procedural textures and MuJoCo-rendered egocentric views."""
+
+import numpy as np
+import pytest
+
+from woi.data.surfaces import SURFACE_NAMES, get_surface
+from woi.data.textures import TextureConfig, make_texture, material_for
+
+
+def test_textures_deterministic_per_seed_and_varied_across_seeds():
+    cfg = TextureConfig(size=64)
+    for s in SURFACE_NAMES:
+        a, b, c = make_texture(s, 1, cfg), make_texture(s, 1, cfg), make_texture(s, 2, cfg)
+        assert a.shape == (64, 64, 3) and a.dtype == np.uint8
+        assert np.array_equal(a, b)
+        assert np.abs(a.astype(int) - c.astype(int)).mean() > 3
+    # surfaces differ on average colour (snow is bright, marsh is dark)
+    assert make_texture("snowy", 0, cfg).mean() > 2 * make_texture("marshy", 0, cfg).mean()
+    assert material_for("icy", 0).reflectance > material_for("grassy", 0).reflectance
+
+
+def test_rendered_views_are_labeled_and_vary(tmp_path):
+    from woi.data.manifest import read_manifest
+    from woi.data.synthetic import SynthConfig, TerrainRenderer, generate
+    from woi.data.images import load_image
+
+    cfg = SynthConfig(per_surface=3, views_per_scene=3, image_size=32, texture_size=64)
+    m = generate(tmp_path, cfg, split=None, progress=False)
+    assert len(m) == 30
+    back = read_manifest(tmp_path / "manifest.jsonl")
+    for r in back.rows:
+        assert r.mu == get_surface(r.surface).mu
+        assert 30 <= r.meta["pitch_deg"] <= 60 and 0.5 <= r.meta["lookahead"] <= 1.5
+        assert 1.1 <= r.meta["height"] <= 1.3
+    imgs = {r.surface: load_image(back.path_of(r)) for r in back.rows}
+    assert imgs["snowy"].mean() > imgs["marshy"].mean() + 40  # textures reached the render
+    views = [load_image(back.path_of(r)) for r in back.rows if r.surface == "icy"]
+    assert np.abs(views[0].astype(int) - views[1].astype(int)).mean() > 1  # camera pose varies
+
+    tr = TerrainRenderer(cfg)
+    try:
+        # friction of each tile geom is its surface μ; the gaze point is on the labeled tile
+        for k, t in enumerate(tr.tiles):
+            assert tr.model.geom_friction[t.geom_id][0] == pytest.approx(get_surface(t.surface).mu)
+            pose = tr.sample_pose(k, np.random.default_rng(k))
+            assert tr.tile_at(*pose.gaze()) == k
+        # lighting changes the image of the same view
+        pose = tr.sample_pose(0, np.random.default_rng(0))
+        tr.set_texture(0, "dry_street", 0)
+        tr.set_lighting(0)
+        a = tr.render(pose)
+        tr.set_lighting(1)
+        b = tr.render(pose)
+        assert np.abs(a.astype(int) - b.astype(int)).mean() > 1
+    finally:
+        tr.close()
