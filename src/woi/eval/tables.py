@@ -1,0 +1,283 @@
+"""Table 2 / Table 3-style result tables (Markdown, CSV, JSON) with the paper's numbers beside ours.
+
+Input everywhere is ``results[method][scenario] -> ScenarioResult``. Markdown cells read
+"97.0 (paper 100.0)"; CSV and JSON carry ours and the paper's in separate columns
+(``E_surv`` / ``E_surv_paper`` …). The thresholds the metrics used are printed under every Markdown
+table and stored in the JSON (CSV stays a plain table, one row per method × scenario).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from woi.eval.config import EvalThresholds
+from woi.eval.metrics import ScenarioResult
+from woi.eval.paper_numbers import (
+    METRICS,
+    TABLE3_SCENARIOS,
+    canonical_method,
+    method_label,
+    paper_cell,
+    paper_t_trial,
+)
+from woi.eval.scenarios import PAPER_SCENARIO_NAMES
+
+Results = Mapping[str, Mapping[str, ScenarioResult]]
+Section = tuple[str | None, Sequence[str]]
+
+# Decimals as the paper prints them: rates to 0.1 %, slip rates to 0.01 %, times to 0.1 s.
+DECIMALS = {"E_surv": 1, "E_succ": 1, "E_stuck": 1, "E_slip": 2, "T_trial": 1}
+SYMBOLS = {"E_surv": "E_surv", "E_succ": "E_succ", "E_stuck": "E_stuck", "E_slip": "E_slip"}
+
+TABLE3_SECTIONS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("(a) Ablation on friction awareness", ("woi", "wo_vlm", "wo_estimator", "wo_both")),
+    ("(b) Ablation on history encoder", ("woi", "woi_1dcnn", "woi_lstm")),
+)
+
+CSV_COLUMNS = (
+    "section", "method", "method_label", "scenario", "n_episodes",
+    "E_surv", "E_surv_paper", "E_succ", "E_succ_paper", "E_stuck", "E_stuck_paper",
+    "E_slip", "E_slip_paper", "E_slip_episode_mean", "E_fall",
+    "T_trial", "T_trial_std", "T_trial_paper_table1", "mean_distance", "n_truncated",
+)
+
+
+def _fmt(value: float | None, decimals: int) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float) and math.isnan(value):
+        return "n/a"
+    return f"{value:.{decimals}f}"
+
+
+def _cell(ours: float | None, paper: float | None, decimals: int) -> str:
+    text = _fmt(ours, decimals)
+    return text if paper is None else f"{text} (paper {paper:.{decimals}f})"
+
+
+def _json_safe(value):
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    return value
+
+
+def scenario_order(results: Results) -> list[str]:
+    """Scenarios present in ``results``: the paper's order first, then others as they appear."""
+    seen: list[str] = []
+    for per_scenario in results.values():
+        for name in per_scenario:
+            if name not in seen:
+                seen.append(name)
+    paper = [s for s in PAPER_SCENARIO_NAMES if s in seen]
+    return paper + [s for s in seen if s not in paper]
+
+
+def _find_method(results: Results, method: str) -> str | None:
+    """The key in ``results`` for a paper method name (exact, else by canonical name)."""
+    if method in results:
+        return method
+    want = canonical_method(method)
+    for key in results:
+        if want is not None and canonical_method(key) == want:
+            return key
+    return None
+
+
+def table_rows(results: Results, sections: Sequence[Section], scenarios: Sequence[str]) -> list[dict]:
+    """One row per (section, method, scenario): ours and the paper's values side by side. None: no
+    such cell (not run, or not in the paper); NaN: run, but undefined (no success → no T_trial)."""
+    rows = []
+    for label, methods in sections:
+        for method in methods:
+            key = _find_method(results, method)
+            for scenario in scenarios:
+                ours = results.get(key, {}).get(scenario) if key is not None else None
+                paper = paper_cell(method, scenario) or {}
+                row = {
+                    "section": label or "",
+                    "method": key if key is not None else method,
+                    "method_label": method_label(key if key is not None else method),
+                    "scenario": scenario,
+                    "n_episodes": ours.n_episodes if ours else None,
+                }
+                for metric in METRICS:
+                    row[metric] = getattr(ours, metric) if ours else None
+                    row[f"{metric}_paper"] = paper.get(metric)
+                row["E_slip_episode_mean"] = ours.E_slip_episode_mean if ours else None
+                row["E_fall"] = ours.E_fall if ours else None
+                row["T_trial"] = ours.T_trial if ours else None
+                row["T_trial_std"] = ours.T_trial_std if ours else None
+                row["T_trial_paper_table1"] = paper_t_trial(method)
+                row["mean_distance"] = ours.mean_distance if ours else None
+                row["n_truncated"] = ours.n_truncated if ours else None
+                rows.append(row)
+    return rows
+
+
+def _md_escape(text: str) -> str:
+    return text.replace("|", "\\|").replace("_", "\\_")
+
+
+def markdown_table(
+    results: Results,
+    sections: Sequence[Section],
+    scenarios: Sequence[str],
+    title: str,
+    thresholds: EvalThresholds,
+    block_size: int = 4,
+    note: str | None = None,
+) -> str:
+    """Methods as rows, scenarios × (E_surv, E_succ, E_stuck, E_slip) as columns, split into blocks
+    of ``block_size`` scenarios like the paper's two halves; then a T_trial table; then the
+    thresholds."""
+    rows = table_rows(results, sections, scenarios)
+    by_key = {(r["section"], r["method"], r["scenario"]): r for r in rows}
+    lines = [f"## {title}", ""]
+    for start in range(0, len(scenarios), block_size):
+        block = list(scenarios[start : start + block_size])
+        header = ["Method"] + [f"{s} {SYMBOLS[m]}" for s in block for m in METRICS]
+        lines.append("| " + " | ".join(_md_escape(h) for h in header) + " |")
+        lines.append("|" + "---|" + "---:|" * (len(header) - 1))
+        for label, methods in sections:
+            if label:
+                lines.append(f"| *{_md_escape(label)}* |" + " |" * (len(header) - 1))
+            for method in methods:
+                key = _find_method(results, method) or method
+                cells = [_md_escape(method_label(key))]
+                for s in block:
+                    r = by_key[(label or "", key, s)]
+                    cells += [_cell(r[m], r[f"{m}_paper"], DECIMALS[m]) for m in METRICS]
+                lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+
+    # T_trial: ours per scenario, the paper's single Table 1 value per method.
+    header = ["Method"] + list(scenarios) + ["paper (Table 1)"]
+    lines += ["T_trial (s), mean over successful runs:", ""]
+    lines.append("| " + " | ".join(_md_escape(h) for h in header) + " |")
+    lines.append("|" + "---|" + "---:|" * (len(header) - 1))
+    done: set[str] = set()
+    for _, methods in sections:
+        for method in methods:
+            key = _find_method(results, method) or method
+            if key in done:
+                continue
+            done.add(key)
+            label = next(lbl for lbl, ms in sections if method in ms)
+            row = [by_key[(label or "", key, s)] for s in scenarios]
+            cells = [_md_escape(method_label(key))] + [_fmt(r["T_trial"], 1) for r in row]
+            cells.append(_fmt(paper_t_trial(method), 1))
+            lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+
+    counts = sorted({r["n_episodes"] for r in rows if r["n_episodes"] is not None})
+    if counts:
+        lines.append(
+            "Ours: " + ("/".join(str(c) for c in counts)) + " episodes per cell; the paper: 1000. "
+            "Rates in %; \"–\": not run; \"n/a\": undefined (no successful run, or no contact)."
+        )
+    truncated = sum(r["n_truncated"] or 0 for r in rows)
+    if truncated:
+        lines.append(f"Warning: {truncated} runs were recorded for less than the full episode.")
+    if note:
+        lines.append(note)
+    lines += ["", "Thresholds:", ""] + [f"- {line}" for line in thresholds.describe().splitlines()]
+    return "\n".join(lines) + "\n"
+
+
+def write_table(
+    out_stem: str | Path,
+    results: Results,
+    sections: Sequence[Section],
+    scenarios: Sequence[str],
+    title: str,
+    thresholds: EvalThresholds,
+    block_size: int = 4,
+    note: str | None = None,
+    metadata: Mapping | None = None,
+) -> dict[str, Path]:
+    """Write ``<stem>.md``, ``<stem>.csv`` and ``<stem>.json``; returns the paths by format."""
+    stem = Path(out_stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    rows = table_rows(results, sections, scenarios)
+    paths = {"md": stem.with_suffix(".md"), "csv": stem.with_suffix(".csv"), "json": stem.with_suffix(".json")}
+    paths["md"].write_text(
+        markdown_table(results, sections, scenarios, title, thresholds, block_size, note)
+    )
+    with paths["csv"].open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=CSV_COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)  # None → empty cell (not run / no paper value), NaN → "nan"
+    payload = {
+        "title": title,
+        "thresholds": thresholds.to_dict(),
+        "thresholds_text": thresholds.describe(),
+        "metadata": dict(metadata or {}),
+        "rows": [{k: _json_safe(v) for k, v in row.items()} for row in rows],
+    }
+    paths["json"].write_text(json.dumps(payload, indent=2) + "\n")
+    return paths
+
+
+def write_table2(
+    out_dir: str | Path,
+    results: Results,
+    thresholds: EvalThresholds,
+    methods: Sequence[str] | None = None,
+    scenarios: Sequence[str] | None = None,
+    stem: str = "table2",
+    **kw,
+) -> dict[str, Path]:
+    """Table 2 style: the given methods (default: all in ``results``) over the scenarios run."""
+    methods = list(results) if methods is None else list(methods)
+    scenarios = scenario_order(results) if scenarios is None else list(scenarios)
+    return write_table(
+        Path(out_dir) / stem, results, [(None, methods)], scenarios,
+        "Comparison on uniform friction and friction transitions (Table 2 style)", thresholds, **kw,
+    )
+
+
+def write_table3(
+    out_dir: str | Path,
+    results: Results,
+    thresholds: EvalThresholds,
+    sections: Sequence[Section] = TABLE3_SECTIONS,
+    scenarios: Sequence[str] = TABLE3_SCENARIOS,
+    stem: str = "table3",
+    **kw,
+) -> dict[str, Path]:
+    """Table 3 style: ablation sections over μ = 0.3, μ = 0.8, 1.0→0.1, 1.0→0.3."""
+    return write_table(
+        Path(out_dir) / stem, results, sections, scenarios,
+        "Ablations (Table 3 style)", thresholds, **kw,
+    )
+
+
+def save_results(path: str | Path, results: Results, metadata: Mapping | None = None) -> Path:
+    """Store ``results[method][scenario]`` as JSON (one file per run, merged by ``load_results``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "metadata": dict(metadata or {}),
+        "results": {m: {s: r.to_dict() for s, r in per.items()} for m, per in results.items()},
+    }
+    path.write_text(json.dumps(payload, indent=2) + "\n")
+    return path
+
+
+def load_results(*paths: str | Path) -> dict[str, dict[str, ScenarioResult]]:
+    """Read and merge results files; a method × scenario present twice is an error."""
+    merged: dict[str, dict[str, ScenarioResult]] = {}
+    for path in paths:
+        data = json.loads(Path(path).read_text())
+        if "results" not in data:
+            raise ValueError(f"{path}: not a woi results file (no 'results' key)")
+        for method, per in data["results"].items():
+            for scenario, row in per.items():
+                if scenario in merged.get(method, {}):
+                    raise ValueError(f"{path}: {method} on {scenario} is already in another file")
+                merged.setdefault(method, {})[scenario] = ScenarioResult.from_dict(row)
+    return merged
