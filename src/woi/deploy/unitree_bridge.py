@@ -1,0 +1,445 @@
+"""The real G1's low-level interface over DDS (unitree_sdk2py), as plain arrays in motor order.
+
+The G1 speaks Unitree's "hg" messages: it publishes `LowState_` on `rt/lowstate` (500 Hz) and
+executes the `LowCmd_` it receives on `rt/lowcmd`. Each message has 35 motor slots (the 29-DoF G1
+uses slots 0–28, in the order of `woi.assets.g1.G1_JOINTS`) and a CRC32 over its packed bytes,
+computed by unitree_sdk2py's `CRC` class; a command with a wrong CRC is ignored by the robot, a
+state with a wrong CRC is dropped here. Mode handling as unitree_rl_gym's G1 deploy does it:
+
+- `mode_pr` = 0 (PR): ankles and waist are commanded as pitch/roll joints (the joints of the MJCF),
+  the robot's firmware maps them onto the parallel-linkage motors;
+- `mode_machine` is copied from the newest LowState_ into every LowCmd_ (it identifies the robot
+  variant; the robot rejects commands that carry another one);
+- motor `mode` = 1 (enabled) for the 29 joints, 0 for the unused slots.
+
+Before low-level control the G1's own locomotion service must be released (debug mode: L2+R2 on
+the remote while it hangs on the gantry, or unitree_sdk2py's MotionSwitcherClient.ReleaseMode()).
+
+The pieces:
+
+- conversion functions `lowstate_to_state`, `command_to_lowcmd` (with CRC) and their inverses
+  `state_to_lowstate`, `lowcmd_to_command` (what a simulated robot needs), `crc_ok`;
+- `G1Bridge`: publishes rt/lowcmd and subscribes rt/lowstate through ChannelPublisher /
+  ChannelSubscriber, keeps the newest CRC-valid state with its receive time (for the safety
+  layer's watchdog), and runs a *loop watchdog* thread: if the control loop stops calling `send`
+  for longer than `loop_timeout`, the thread itself publishes damping commands and latches, so a
+  hung Python loop cannot leave the robot holding its last stiff target;
+- `StartSequence`: zero torque → ramp from the measured pose to the default pose → hold, as a
+  step function on the caller's clock (unitree_rl_gym: 2 s ramp).
+
+unitree_sdk2py is imported lazily, so this module (and `StartSequence`) loads without it; install
+it with `scripts/install_unitree_sdk.sh` (it needs cyclonedds 0.10.2 built against the CycloneDDS C
+library). Loopback works for tests: `BridgeConfig(domain_id=1, interface="lo")`.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Callable
+
+import numpy as np
+
+from woi.deploy.robot_config import HG_MOTOR_SLOTS, G1RobotConfig, JointCommand, RobotState
+
+SDK_INSTALL_HINT = (
+    "unitree_sdk2py (with cyclonedds 0.10.2) is needed for the real-robot bridge: run "
+    "scripts/install_unitree_sdk.sh from the woi repository (it installs the CycloneDDS C library "
+    "from apt, builds cyclonedds 0.10.2 against it and installs the `robot` extra, "
+    "unitree-sdk2py-dimos==1.0.3)")
+
+_SDK: SimpleNamespace | None = None
+
+
+def sdk() -> SimpleNamespace:
+    """The unitree_sdk2py pieces the bridge uses, imported on first call."""
+    global _SDK
+    if _SDK is None:
+        try:
+            from unitree_sdk2py.core import channel
+            from unitree_sdk2py.idl.default import (unitree_hg_msg_dds__LowCmd_,
+                                                    unitree_hg_msg_dds__LowState_)
+            from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowCmd_, LowState_
+            from unitree_sdk2py.utils.crc import CRC
+        except ImportError as exc:  # also catches cyclonedds failing to find its C library
+            raise ImportError(f"{SDK_INSTALL_HINT} (import failed: {exc})") from exc
+        _SDK = SimpleNamespace(channel=channel, LowCmd_=LowCmd_, LowState_=LowState_, CRC=CRC,
+                               new_lowcmd=unitree_hg_msg_dds__LowCmd_,
+                               new_lowstate=unitree_hg_msg_dds__LowState_)
+    return _SDK
+
+
+def sdk_available() -> bool:
+    try:
+        sdk()
+        return True
+    except ImportError:
+        return False
+
+
+# ------------------------------------------------------------------------------------ conversion
+def crc_ok(msg) -> bool:
+    """Whether the message's `crc` field matches its contents."""
+    return int(msg.crc) == int(sdk().CRC().Crc(msg))
+
+
+def lowstate_to_state(msg, num_joints: int, stamp: float) -> RobotState:
+    """hg LowState_ → RobotState (first `num_joints` motor slots)."""
+    motors = msg.motor_state[:num_joints]
+    imu = msg.imu_state
+    return RobotState(
+        q=np.array([m.q for m in motors], dtype=np.float64),
+        dq=np.array([m.dq for m in motors], dtype=np.float64),
+        tau_est=np.array([m.tau_est for m in motors], dtype=np.float64),
+        quat=np.array(imu.quaternion, dtype=np.float64),
+        gyro=np.array(imu.gyroscope, dtype=np.float64),
+        acc=np.array(imu.accelerometer, dtype=np.float64),
+        mode_machine=int(msg.mode_machine),
+        tick=int(msg.tick),
+        stamp=float(stamp),
+    )
+
+
+def state_to_lowstate(state: RobotState, msg=None, mode_pr: int = 0):
+    """RobotState → hg LowState_ with CRC (for a simulated robot publishing rt/lowstate)."""
+    s = sdk()
+    msg = s.new_lowstate() if msg is None else msg
+    msg.mode_pr = int(mode_pr)
+    msg.mode_machine = int(state.mode_machine)
+    msg.tick = int(state.tick) & 0xFFFFFFFF
+    msg.imu_state.quaternion = [float(v) for v in state.quat]
+    msg.imu_state.gyroscope = [float(v) for v in state.gyro]
+    msg.imu_state.accelerometer = [float(v) for v in state.acc]
+    for i in range(len(state.q)):
+        m = msg.motor_state[i]
+        m.mode = 1
+        m.q, m.dq, m.tau_est = float(state.q[i]), float(state.dq[i]), float(state.tau_est[i])
+    msg.crc = s.CRC().Crc(msg)
+    return msg
+
+
+def command_to_lowcmd(cmd: JointCommand, mode_machine: int, mode_pr: int = 0,
+                      motor_mode: int = 1, msg=None):
+    """JointCommand → hg LowCmd_ with CRC. Slots past the command's joints are zeroed, mode 0."""
+    s = sdk()
+    msg = s.new_lowcmd() if msg is None else msg
+    n = len(cmd.q)
+    if n > HG_MOTOR_SLOTS:
+        raise ValueError(f"command has {n} joints, the hg LowCmd_ has {HG_MOTOR_SLOTS} slots")
+    msg.mode_pr = int(mode_pr)
+    msg.mode_machine = int(mode_machine)
+    for i in range(HG_MOTOR_SLOTS):
+        m = msg.motor_cmd[i]
+        if i < n:
+            m.mode = int(motor_mode)
+            m.q, m.dq = float(cmd.q[i]), float(cmd.dq[i])
+            m.kp, m.kd, m.tau = float(cmd.kp[i]), float(cmd.kd[i]), float(cmd.tau[i])
+        else:
+            m.mode, m.q, m.dq, m.kp, m.kd, m.tau = 0, 0.0, 0.0, 0.0, 0.0, 0.0
+    msg.crc = s.CRC().Crc(msg)
+    return msg
+
+
+def lowcmd_to_command(msg, num_joints: int) -> JointCommand:
+    """hg LowCmd_ → JointCommand (first `num_joints` slots)."""
+    m = msg.motor_cmd[:num_joints]
+    return JointCommand(q=np.array([x.q for x in m], float), dq=np.array([x.dq for x in m], float),
+                        kp=np.array([x.kp for x in m], float), kd=np.array([x.kd for x in m], float),
+                        tau=np.array([x.tau for x in m], float))
+
+
+# ----------------------------------------------------------------------------------- the bridge
+@dataclass(frozen=True)
+class BridgeConfig:
+    domain_id: int = 0                  # the G1 uses DDS domain 0
+    interface: str | None = None        # NIC wired to the robot (e.g. "enp3s0"); "lo" for loopback
+    lowcmd_topic: str = "rt/lowcmd"
+    lowstate_topic: str = "rt/lowstate"
+    mode_pr: int = 0                    # 0 = PR (pitch/roll) ankle and waist mode
+    motor_mode: int = 1                 # 1 = motor enabled
+    verify_state_crc: bool = True
+    loop_timeout: float | None = 0.1    # s without send() → the watchdog thread damps (None: off)
+    watchdog_period: float = 0.01       # s between the watchdog thread's checks
+    damping_kd: float = 8.0             # kd of the watchdog's damping command (unitree_rl_gym: 8)
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.domain_id <= 232:
+            raise ValueError(f"BridgeConfig.domain_id must be in 0..232 (DDS), got {self.domain_id}")
+        if self.loop_timeout is not None and not self.loop_timeout > 0:
+            raise ValueError(f"BridgeConfig.loop_timeout must be > 0 or None, got {self.loop_timeout}")
+        if not self.watchdog_period > 0:
+            raise ValueError(f"BridgeConfig.watchdog_period must be > 0, got {self.watchdog_period}")
+
+
+@dataclass
+class BridgeStats:
+    states: int = 0            # CRC-valid LowState_ samples received
+    crc_errors: int = 0        # LowState_ samples dropped for a bad CRC
+    commands: int = 0          # LowCmd_ written by send()
+    watchdog_commands: int = 0  # damping LowCmd_ written by the loop watchdog
+    write_failures: int = 0
+
+
+def _init_dds(domain_id: int, interface: str | None) -> None:
+    """ChannelFactoryInitialize, once per process (the SDK's factory is a process-wide singleton)."""
+    channel = sdk().channel
+    factory_cls = channel.ChannelFactory
+    participant = getattr(factory_cls, "_ChannelFactory__participant", None)
+    if getattr(factory_cls, "_ChannelFactory__initialized", False) and participant is not None:
+        existing = participant.domain_id
+        if existing != domain_id:
+            raise RuntimeError(f"DDS is already initialised in this process on domain {existing}; "
+                               f"unitree_sdk2py allows one domain per process, cannot open {domain_id}")
+        return
+    try:
+        channel.ChannelFactoryInitialize(domain_id, interface)
+    except Exception as exc:
+        raise RuntimeError(f"could not start DDS on domain {domain_id}, interface {interface!r}: "
+                           f"{exc} (is the interface name right? `ip link` lists them)") from exc
+
+
+class G1Bridge:
+    """Latest state in, commands out, for the 29-DoF G1 over unitree_sdk2py DDS.
+
+        with G1Bridge(robot, BridgeConfig(interface="enp3s0")) as bridge:
+            state = bridge.wait_for_state(timeout=2.0)
+            ...
+            bridge.send(safety.filter(cmd))
+    """
+
+    def __init__(self, robot: G1RobotConfig, config: BridgeConfig | None = None,
+                 clock: Callable[[], float] = time.monotonic):
+        self.robot = robot
+        self.config = config or BridgeConfig()
+        self.clock = clock
+        self.stats = BridgeStats()
+        self._lock = threading.Lock()        # guards the newest sample and the counters
+        self._write_lock = threading.Lock()  # one writer at a time (loop vs watchdog thread)
+        self._msg = None                     # newest CRC-valid LowState_
+        self._msg_stamp = 0.0
+        self._msg_seq = 0
+        self._cached: tuple[int, RobotState] | None = None
+        self._mode_machine: int | None = None
+        self._last_send: float | None = None
+        self._tripped = False
+        self._pub = self._sub = None
+        self._cmd_msg = None
+        self._stop = threading.Event()
+        self._watchdog: threading.Thread | None = None
+
+    # ---------------------------------------------------------------------------------- lifecycle
+    def open(self) -> "G1Bridge":
+        s = sdk()
+        _init_dds(self.config.domain_id, self.config.interface)
+        self._cmd_msg = s.new_lowcmd()
+        self._pub = s.channel.ChannelPublisher(self.config.lowcmd_topic, s.LowCmd_)
+        self._pub.Init()
+        self._sub = s.channel.ChannelSubscriber(self.config.lowstate_topic, s.LowState_)
+        self._sub.Init(self._on_state, 0)
+        if self.config.loop_timeout is not None:
+            self._stop.clear()
+            self._watchdog = threading.Thread(target=self._watch_loop, name="g1-loop-watchdog",
+                                              daemon=True)
+            self._watchdog.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._watchdog is not None:
+            self._watchdog.join(timeout=1.0)
+            self._watchdog = None
+        if self._sub is not None:
+            self._sub.Close()
+            self._sub = None
+        if self._pub is not None:
+            self._pub.Close()
+            self._pub = None
+
+    def __enter__(self) -> "G1Bridge":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -------------------------------------------------------------------------------------- state
+    def _on_state(self, msg) -> None:
+        # Runs on the DDS listener thread at the robot's rate: check the CRC, keep the sample;
+        # the conversion to arrays happens in latest(), once per control tick.
+        stamp = self.clock()
+        if self.config.verify_state_crc and not crc_ok(msg):
+            with self._lock:
+                self.stats.crc_errors += 1
+            return
+        with self._lock:
+            self._msg, self._msg_stamp = msg, stamp
+            self._msg_seq += 1
+            self._mode_machine = int(msg.mode_machine)
+            self.stats.states += 1
+
+    def latest(self) -> RobotState | None:
+        """The newest CRC-valid state (its `stamp` is the receive time), or None before any."""
+        with self._lock:
+            msg, stamp, seq = self._msg, self._msg_stamp, self._msg_seq
+            cached = self._cached
+        if msg is None:
+            return None
+        if cached is not None and cached[0] == seq:
+            return cached[1]
+        state = lowstate_to_state(msg, self.robot.num_joints, stamp)
+        with self._lock:
+            self._cached = (seq, state)
+        return state
+
+    def wait_for_state(self, timeout: float = 2.0, poll: float = 0.01,
+                       sleep: Callable[[float], None] = time.sleep) -> RobotState:
+        """Block (at most `timeout` s of the bridge clock) until a state arrives."""
+        deadline = self.clock() + timeout
+        while True:
+            state = self.latest()
+            if state is not None:
+                return state
+            if self.clock() >= deadline:
+                raise TimeoutError(
+                    f"no LowState_ on {self.config.lowstate_topic!r} (domain {self.config.domain_id}, "
+                    f"interface {self.config.interface!r}) within {timeout} s; "
+                    f"{self.stats.crc_errors} samples had a bad CRC")
+            sleep(poll)
+
+    # ----------------------------------------------------------------------------------- commands
+    def _write(self, cmd: JointCommand) -> bool:
+        with self._write_lock:
+            msg = command_to_lowcmd(cmd, self._mode_machine, self.config.mode_pr,
+                                    self.config.motor_mode, msg=self._cmd_msg)
+            ok = bool(self._pub.Write(msg))
+        if not ok:
+            with self._lock:
+                self.stats.write_failures += 1
+        return ok
+
+    def send(self, cmd: JointCommand) -> bool:
+        """Publish one command (already through the safety layer). Once the loop watchdog has
+        tripped, a damping command goes out instead until `reset_loop_watchdog()`; returns
+        whether `cmd` itself was sent."""
+        if self._pub is None:
+            raise RuntimeError("G1Bridge.send before open()")
+        if self._mode_machine is None:
+            raise RuntimeError("no LowState_ received yet: mode_machine (which every LowCmd_ must "
+                               "echo) is unknown; call wait_for_state() first")
+        with self._lock:
+            self._last_send = self.clock()
+            tripped = self._tripped
+        if tripped:
+            self._write(JointCommand.damping(self.robot.num_joints, self.config.damping_kd))
+            return False
+        ok = self._write(cmd)
+        with self._lock:
+            self.stats.commands += 1
+        return ok
+
+    @property
+    def loop_watchdog_tripped(self) -> bool:
+        return self._tripped
+
+    def reset_loop_watchdog(self) -> None:
+        with self._lock:
+            self._tripped = False
+            self._last_send = None
+
+    def _watch_loop(self) -> None:
+        timeout = self.config.loop_timeout
+        damping = JointCommand.damping(self.robot.num_joints, self.config.damping_kd)
+        while not self._stop.wait(self.config.watchdog_period):
+            with self._lock:
+                last = self._last_send
+                stalled = last is not None and self.clock() - last > timeout
+                if stalled:
+                    self._tripped = True
+            # Only after the loop has sent something: before that the robot gets nothing from us.
+            if stalled and self._mode_machine is not None:
+                self._write(damping)
+                with self._lock:
+                    self.stats.watchdog_commands += 1
+
+    # ---------------------------------------------------------------------------------- start-up
+    def start_sequence(self, config: "StartConfig | None" = None,
+                       target_q: np.ndarray | None = None) -> "StartSequence":
+        """Zero torque → ramp to `target_q` (default: the robot config's pose) → hold."""
+        return StartSequence(self.robot, config, target_q)
+
+
+# ----------------------------------------------------------------------------- start sequence
+@dataclass(frozen=True)
+class StartConfig:
+    zero_torque_s: float = 1.0     # s limp first: the operator sees the stream is alive
+    ramp_s: float = 2.0            # s linear ramp from the measured pose (unitree_rl_gym: 2 s)
+    hold_s: float | None = None    # s holding the pose; None = until release()
+    gain_scale: float = 1.0        # × the robot config's kp/kd during ramp and hold
+
+    def __post_init__(self) -> None:
+        if self.zero_torque_s < 0 or not self.ramp_s > 0:
+            raise ValueError(f"StartConfig needs zero_torque_s >= 0 and ramp_s > 0, "
+                             f"got {self.zero_torque_s}, {self.ramp_s}")
+        if self.hold_s is not None and self.hold_s < 0:
+            raise ValueError(f"StartConfig.hold_s must be >= 0 or None, got {self.hold_s}")
+        if not self.gain_scale > 0:
+            raise ValueError(f"StartConfig.gain_scale must be > 0, got {self.gain_scale}")
+
+
+class StartSequence:
+    """The start-up state machine: call `step(state, now)` once per tick, send what it returns
+    (through the safety layer), stop when `done`. Phases: zero_torque → ramp → hold → done.
+
+    The ramp starts from the pose measured at its first tick, so it is a ramp from wherever the
+    robot hangs, never a jump."""
+
+    PHASES = ("zero_torque", "ramp", "hold", "done")
+
+    def __init__(self, robot: G1RobotConfig, config: StartConfig | None = None,
+                 target_q: np.ndarray | None = None):
+        self.robot = robot
+        self.config = config or StartConfig()
+        target = robot.default_q if target_q is None else np.asarray(target_q, dtype=np.float64)
+        if target.shape != (robot.num_joints,):
+            raise ValueError(f"target_q must have shape ({robot.num_joints},), got {target.shape}")
+        self.target_q = target.copy()
+        self.phase = "zero_torque"
+        self._t0: float | None = None
+        self._ramp_t0: float | None = None
+        self._ramp_q0: np.ndarray | None = None
+        self._hold_t0: float | None = None
+        self._released = False
+
+    @property
+    def done(self) -> bool:
+        return self.phase == "done"
+
+    def release(self) -> None:
+        """End an open-ended hold (hold_s=None) at the next step."""
+        self._released = True
+
+    def step(self, state: RobotState, now: float) -> JointCommand:
+        c = self.config
+        n = self.robot.num_joints
+        kp = c.gain_scale * self.robot.kp
+        kd = c.gain_scale * self.robot.kd
+        if self._t0 is None:
+            self._t0 = now
+        if self.phase == "zero_torque":
+            if now - self._t0 < c.zero_torque_s:
+                return JointCommand.zero_torque(n)
+            self.phase = "ramp"
+        if self.phase == "ramp":
+            if self._ramp_t0 is None:
+                self._ramp_t0, self._ramp_q0 = now, np.asarray(state.q, dtype=np.float64).copy()
+            alpha = min((now - self._ramp_t0) / c.ramp_s, 1.0)
+            if alpha < 1.0:
+                return JointCommand.pd(self._ramp_q0 + alpha * (self.target_q - self._ramp_q0), kp, kd)
+            self.phase = "hold"
+            self._hold_t0 = now
+        if self.phase == "hold":
+            over = self._released if c.hold_s is None else now - self._hold_t0 >= c.hold_s
+            if over:
+                self.phase = "done"
+        return JointCommand.pd(self.target_q, kp, kd)

@@ -1,0 +1,326 @@
+"""G1Bridge end to end over loopback DDS, against a fake G1 in another process.
+
+The fake robot (this file run as a script) is written against unitree_sdk2py directly, not through
+woi's conversion functions, so a mistake in those (slot order, CRC, modes) shows up as a mismatch:
+it subscribes rt/lowcmd, checks each command's CRC, integrates a first-order joint model toward the
+commanded q (only where kp > 0) and publishes LowState_ with CRC at 200 Hz. The test talks to it
+through stdin/stdout JSON lines. Domain 1 on "lo", topic names unique per test run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import subprocess
+import sys
+import threading
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+N_JOINTS = 29
+MODE_MACHINE = 5         # what the fake robot reports; the bridge must echo it
+DOMAIN = 1
+
+
+# ----------------------------------------------------------------------------------- fake robot
+def fake_robot_main(domain: int, cmd_topic: str, state_topic: str, q0: list[float]) -> None:
+    from unitree_sdk2py.core.channel import (ChannelFactoryInitialize, ChannelPublisher,
+                                             ChannelSubscriber)
+    from unitree_sdk2py.idl.default import unitree_hg_msg_dds__LowState_
+    from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowCmd_, LowState_
+    from unitree_sdk2py.utils.crc import CRC
+
+    ChannelFactoryInitialize(domain, "lo")
+    crc = CRC()
+    lock = threading.Lock()
+    q = np.array(q0, dtype=np.float64)
+    dq = np.zeros(N_JOINTS)
+    rec = {"n_cmd": 0, "n_bad_crc": 0, "last": None, "last_stiff": None}
+    target = {"q": q.copy(), "kp": np.zeros(N_JOINTS)}
+
+    def on_cmd(msg):
+        good = msg.crc == crc.Crc(msg)
+        with lock:
+            rec["n_cmd"] += 1
+            if not good:
+                rec["n_bad_crc"] += 1
+                return  # the real robot ignores commands with a bad CRC
+            m = msg.motor_cmd
+            rec["last"] = {"q": [m[i].q for i in range(35)], "kp": [m[i].kp for i in range(35)],
+                           "kd": [m[i].kd for i in range(35)], "mode": [m[i].mode for i in range(35)],
+                           "mode_pr": msg.mode_pr, "mode_machine": msg.mode_machine}
+            if any(m[i].kp > 0 for i in range(N_JOINTS)):
+                rec["last_stiff"] = rec["last"]
+            target["q"] = np.array([m[i].q for i in range(N_JOINTS)])
+            target["kp"] = np.array([m[i].kp for i in range(N_JOINTS)])
+
+    sub = ChannelSubscriber(cmd_topic, LowCmd_)
+    sub.Init(on_cmd, 0)
+    pub = ChannelPublisher(state_topic, LowState_)
+    pub.Init()
+    ctl = {"publish": True, "bad_crc": 0, "quit": False}
+    dt, tau_model = 0.005, 0.05
+
+    def publish_loop():
+        nonlocal q, dq
+        msg = unitree_hg_msg_dds__LowState_()
+        tick = 0
+        while not ctl["quit"]:
+            with lock:
+                active = target["kp"] > 0
+                q_new = np.where(active, q + (target["q"] - q) * (dt / tau_model), q)
+                dq = (q_new - q) / dt
+                q = q_new
+                publish, bad = ctl["publish"], ctl["bad_crc"] > 0
+                if bad:
+                    ctl["bad_crc"] -= 1
+            tick += 5
+            if publish:
+                msg.tick = tick
+                msg.mode_machine = MODE_MACHINE
+                msg.imu_state.quaternion = [1.0, 0.0, 0.0, 0.0]
+                msg.imu_state.gyroscope = [0.01, -0.02, 0.03]
+                for i in range(N_JOINTS):
+                    msg.motor_state[i].q = 50.0 if bad else float(q[i])
+                    msg.motor_state[i].dq = float(dq[i])
+                    msg.motor_state[i].tau_est = 0.1 * i
+                msg.crc = crc.Crc(msg) + (1 if bad else 0)
+                pub.Write(msg)
+            time.sleep(dt)
+
+    threading.Thread(target=publish_loop, daemon=True).start()
+    print(json.dumps({"ready": True}), flush=True)
+    for line in sys.stdin:
+        op = json.loads(line)["op"]
+        if op == "stop_state":
+            ctl["publish"] = False
+        elif op == "bad_crc":
+            ctl["bad_crc"] = 20
+        elif op == "report":
+            with lock:
+                print(json.dumps({"n_cmd": rec["n_cmd"], "n_bad_crc": rec["n_bad_crc"],
+                                  "last": rec["last"], "last_stiff": rec["last_stiff"],
+                                  "q": q.tolist()}), flush=True)
+        elif op == "quit":
+            break
+    ctl["quit"] = True
+
+
+class FakeRobot:
+    def __init__(self, cmd_topic: str, state_topic: str, q0: np.ndarray):
+        args = json.dumps([DOMAIN, cmd_topic, state_topic, list(map(float, q0))])
+        self.proc = subprocess.Popen([sys.executable, __file__, args], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        self.lines: queue.Queue = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+        assert self.reply(timeout=10.0).get("ready")
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.lines.put(json.loads(line))
+
+    def reply(self, timeout=5.0) -> dict:
+        try:
+            return self.lines.get(timeout=timeout)
+        except queue.Empty:
+            raise AssertionError(f"fake robot did not answer within {timeout} s "
+                                 f"(exit code {self.proc.poll()})") from None
+
+    def send(self, op: str) -> None:
+        self.proc.stdin.write(json.dumps({"op": op}) + "\n")
+        self.proc.stdin.flush()
+
+    def report(self) -> dict:
+        self.send("report")
+        return self.reply()
+
+    def close(self):
+        try:
+            self.send("quit")
+            self.proc.wait(timeout=3)
+        except Exception:
+            self.proc.kill()
+            self.proc.wait(timeout=3)
+
+
+# ----------------------------------------------------------------------------------------- tests
+def poll_until(pred, timeout: float, period: float = 0.01):
+    """Call pred() until it returns a truthy value or `timeout` s pass; return the last value."""
+    end = time.monotonic() + timeout
+    while True:
+        value = pred()
+        if value or time.monotonic() > end:
+            return value
+        time.sleep(period)
+
+
+def test_import_error_names_the_installer(monkeypatch):
+    import builtins
+
+    from woi.deploy import unitree_bridge as ub
+    real_import = builtins.__import__
+
+    def blocked(name, *a, **k):
+        if name.startswith("unitree_sdk2py"):
+            raise ModuleNotFoundError(f"No module named {name!r}")
+        return real_import(name, *a, **k)
+
+    monkeypatch.setattr(ub, "_SDK", None)
+    monkeypatch.setattr(builtins, "__import__", blocked)
+    with pytest.raises(ImportError, match="scripts/install_unitree_sdk.sh"):
+        ub.sdk()
+    assert ub.sdk_available() is False
+
+
+def test_start_sequence_phases_on_a_fake_clock():
+    from woi.deploy.robot_config import RobotState, g1_robot_config
+    from woi.deploy.unitree_bridge import StartConfig, StartSequence
+    robot = g1_robot_config()
+    q_hang = np.full(N_JOINTS, 0.05)
+    state = RobotState(q=q_hang, dq=np.zeros(29), tau_est=np.zeros(29),
+                       quat=np.array([1.0, 0, 0, 0]), gyro=np.zeros(3))
+    seq = StartSequence(robot, StartConfig(zero_torque_s=0.5, ramp_s=2.0, hold_s=1.0))
+    t = 0.0
+    cmds = {}
+    while not seq.done and t < 10:
+        cmd = seq.step(state, t)                  # step() moves the phase on; file under the new one
+        cmds.setdefault(seq.phase, []).append((t, cmd))
+        t += 0.02
+    assert list(cmds) == ["zero_torque", "ramp", "hold", "done"]
+    assert all(np.all(c.kp == 0) and np.all(c.kd == 0) for _, c in cmds["zero_torque"])
+    assert cmds["zero_torque"][-1][0] < 0.5 <= cmds["ramp"][0][0]
+    # The ramp starts at the measured pose and ends at the default pose, linearly.
+    t_r0, first = cmds["ramp"][0]
+    np.testing.assert_allclose(first.q, q_hang)
+    t_mid, mid = min(cmds["ramp"], key=lambda tc: abs(tc[0] - (t_r0 + 1.0)))
+    alpha = (t_mid - t_r0) / 2.0
+    np.testing.assert_allclose(mid.q, q_hang + alpha * (robot.default_q - q_hang), atol=1e-9)
+    np.testing.assert_allclose(cmds["hold"][0][1].q, robot.default_q)
+    np.testing.assert_allclose(cmds["hold"][0][1].kp, robot.kp)
+    assert t == pytest.approx(0.5 + 2.0 + 1.0, abs=0.05)
+    # Open-ended hold ends on release().
+    seq = StartSequence(robot, StartConfig(zero_torque_s=0.0, ramp_s=0.1, hold_s=None))
+    for k in range(50):
+        seq.step(state, k * 0.02)
+    assert seq.phase == "hold"
+    seq.release()
+    seq.step(state, 1.1)
+    assert seq.done
+
+
+def test_conversions_roundtrip_with_valid_crc():
+    pytest.importorskip("unitree_sdk2py", reason="unitree_sdk2py not installed "
+                        "(run scripts/install_unitree_sdk.sh)")
+    from woi.deploy.robot_config import JointCommand, RobotState
+    from woi.deploy.unitree_bridge import (command_to_lowcmd, crc_ok, lowcmd_to_command,
+                                           lowstate_to_state, state_to_lowstate)
+    rng = np.random.default_rng(0)
+    cmd = JointCommand(*(rng.normal(size=N_JOINTS).astype(np.float32).astype(float) for _ in range(5)))
+    msg = command_to_lowcmd(cmd, mode_machine=MODE_MACHINE)
+    assert crc_ok(msg)
+    assert msg.mode_machine == MODE_MACHINE and msg.mode_pr == 0
+    assert [m.mode for m in msg.motor_cmd] == [1] * 29 + [0] * 6
+    back = lowcmd_to_command(msg, N_JOINTS)
+    for k in ("q", "dq", "kp", "kd", "tau"):
+        np.testing.assert_array_equal(getattr(back, k), getattr(cmd, k))
+    msg.motor_cmd[7].q += 0.5            # any change breaks the CRC
+    assert not crc_ok(msg)
+
+    state = RobotState(q=rng.normal(size=29), dq=rng.normal(size=29), tau_est=rng.normal(size=29),
+                       quat=np.array([0.9, 0.1, -0.2, 0.3]), gyro=rng.normal(size=3),
+                       acc=np.array([0.0, 0.0, 9.81]), mode_machine=3, tick=1234)
+    smsg = state_to_lowstate(state)
+    assert crc_ok(smsg)
+    back = lowstate_to_state(smsg, N_JOINTS, stamp=7.0)
+    np.testing.assert_allclose(back.q, state.q, atol=1e-6)
+    np.testing.assert_allclose(back.quat, state.quat, atol=1e-6)
+    assert (back.mode_machine, back.tick, back.stamp) == (3, 1234, 7.0)
+
+
+def test_bridge_end_to_end_over_loopback_dds():
+    pytest.importorskip("unitree_sdk2py", reason="unitree_sdk2py not installed "
+                        "(run scripts/install_unitree_sdk.sh)")
+    from woi.deploy.rate import FixedRateLoop, RateConfig
+    from woi.deploy.robot_config import JointCommand, g1_robot_config
+    from woi.deploy.safety import SafetyConfig, SafetyLayer, SafetyMode
+    from woi.deploy.unitree_bridge import BridgeConfig, G1Bridge, StartConfig
+
+    robot = g1_robot_config()
+    tag = f"woi_test_{os.getpid()}_{uuid.uuid4().hex[:8]}"
+    cfg = BridgeConfig(domain_id=DOMAIN, interface="lo", lowcmd_topic=f"rt/{tag}/lowcmd",
+                       lowstate_topic=f"rt/{tag}/lowstate", loop_timeout=0.1)
+    q_hang = robot.default_q + 0.15 * np.sin(np.arange(N_JOINTS))   # slot-specific values
+    fake = FakeRobot(cfg.lowcmd_topic, cfg.lowstate_topic, q_hang)
+    try:
+        with G1Bridge(robot, cfg) as bridge:
+            # 1. State round trip: the values the fake robot put in each slot come out in order.
+            state = bridge.wait_for_state(timeout=8.0)
+            np.testing.assert_allclose(state.q, q_hang, atol=1e-5)
+            np.testing.assert_allclose(state.tau_est, 0.1 * np.arange(N_JOINTS), atol=1e-5)
+            np.testing.assert_allclose(state.gyro, [0.01, -0.02, 0.03], atol=1e-6)
+            assert state.mode_machine == MODE_MACHINE
+            tick0 = state.tick
+            assert poll_until(lambda: bridge.latest().tick > tick0, 2.0)
+
+            # 2. Start sequence through the safety layer at 50 Hz; the fake robot follows.
+            safety = SafetyLayer(robot, SafetyConfig(state_timeout=0.1))
+            safety.arm(bridge.latest())
+            seq = bridge.start_sequence(StartConfig(zero_torque_s=0.1, ramp_s=0.5, hold_s=0.4))
+            loop = FixedRateLoop(RateConfig(hz=50))
+            loop.start()
+            while not seq.done and loop.index < 200:
+                st = bridge.latest()
+                assert safety.check(st).ok
+                bridge.send(safety.filter(seq.step(st, time.monotonic())))
+                loop.wait()
+            assert seq.done
+            rep = fake.report()
+            assert rep["n_cmd"] >= 40 and rep["n_bad_crc"] == 0
+            # The newest stiff command (the loop watchdog may already be damping: see step 4).
+            last = rep["last_stiff"]
+            assert last["mode_machine"] == MODE_MACHINE and last["mode_pr"] == 0
+            assert last["mode"] == [1] * 29 + [0] * 6
+            np.testing.assert_allclose(last["q"][:29], robot.default_q, atol=1e-5)
+            np.testing.assert_allclose(last["kp"][:29], robot.kp, rtol=1e-6)
+            np.testing.assert_allclose(last["kd"][:29], robot.kd, rtol=1e-6)
+            # The commanded pose came back through the fake robot's state.
+            np.testing.assert_allclose(bridge.latest().q, robot.default_q, atol=0.05)
+
+            # 3. Corrupted states are dropped, not used.
+            fake.send("bad_crc")
+            assert poll_until(lambda: bridge.stats.crc_errors >= 5, 3.0)
+            assert np.all(np.abs(bridge.latest().q) < 10.0)       # the bad samples carried 50 rad
+
+            # 4. The control loop stalls: the bridge's watchdog thread sends damping by itself.
+            sent_before = bridge.stats.watchdog_commands
+            assert poll_until(lambda: bridge.loop_watchdog_tripped, 2.0)
+            assert poll_until(lambda: bridge.stats.watchdog_commands > sent_before + 3, 2.0)
+            last = fake.report()["last"]
+            assert last["kp"][:29] == [0.0] * 29 and last["kd"][:29] == [8.0] * 29
+            # Latched: a normal command is replaced by damping until reset.
+            assert bridge.send(JointCommand.pd(robot.default_q, robot.kp, robot.kd)) is False
+            bridge.reset_loop_watchdog()
+            assert bridge.send(safety.filter(JointCommand.pd(robot.default_q, robot.kp, robot.kd)))
+
+            # 5. The robot's state stream stops: the safety layer damps within its timeout.
+            fake.send("stop_state")
+            status = poll_until(lambda: (bridge.send(safety.filter(
+                JointCommand.pd(robot.default_q, robot.kp, robot.kd))),
+                safety.check(bridge.latest()))[1].mode is SafetyMode.DAMPING, 3.0, period=0.02)
+            assert status, f"safety layer did not damp: {safety.mode}, {safety.reason}"
+            assert "stalled" in safety.reason
+            cmd = safety.filter(JointCommand.pd(robot.default_q, robot.kp, robot.kd))
+            bridge.send(cmd)
+            assert poll_until(lambda: fake.report()["last"]["kp"][:29] == [0.0] * 29, 2.0,
+                              period=0.05)
+            assert fake.report()["last"]["kd"][:29] == [8.0] * 29
+    finally:
+        fake.close()
+
+
+if __name__ == "__main__":
+    fake_robot_main(*json.loads(sys.argv[1]))
