@@ -27,6 +27,7 @@ class SimState:
     joint_pos: torch.Tensor       # (N, J)
     joint_vel: torch.Tensor       # (N, J)
     joint_torque: torch.Tensor    # (N, J) actuator torque the PD law applies at this state (clipped)
+    joint_torque_demand: torch.Tensor  # (N, J) the PD law before clipping at the effort limit
     foot_pos: torch.Tensor        # (N, F, 3)
     foot_vel: torch.Tensor        # (N, F, 3)
     foot_force: torch.Tensor      # (N, F, 3) net contact force on each foot

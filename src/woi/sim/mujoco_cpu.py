@@ -211,7 +211,8 @@ class MujocoCpuBackend(Backend):
         s, sens = self._state, self._sens
         qpos, qvel = s[:, self._qpos], s[:, self._qvel]
         q, qd = qpos[:, self.qpos_adr], qvel[:, self.qvel_adr]
-        torque = np.clip(self.kp * (self._targets - q) - self.kd * qd, -self.effort_limit, self.effort_limit)
+        demand = self.kp * (self._targets - q) - self.kd * qd
+        torque = np.clip(demand, -self.effort_limit, self.effort_limit)
         foot_raw = np.stack([sens[:, sl] for sl in self._foot_force], axis=1)   # (N, F, 4): found, force
         quat = qpos[:, 3:7]
         # Free-joint qvel[3:6] is the angular velocity in the body frame: what the pelvis IMU measures.
@@ -224,6 +225,7 @@ class MujocoCpuBackend(Backend):
             joint_pos=as_t(q),
             joint_vel=as_t(qd),
             joint_torque=as_t(torque),
+            joint_torque_demand=as_t(demand),
             foot_pos=as_t(np.stack([sens[:, sl] for sl in self._foot_pos], axis=1)),
             foot_vel=as_t(np.stack([sens[:, sl] for sl in self._foot_vel], axis=1)),
             foot_force=as_t(-foot_raw[..., 1:4]),   # the sensor reports the foot's force on the floor

@@ -1,0 +1,123 @@
+"""Reward terms, each a small function of the physics state and a reward context, returning (N,).
+
+Scales (in EnvConfig.rewards.scales, per second, multiplied by the control dt) follow unitree_rl_gym's
+G1 set, plus a torque penalty (the CPU probe) and a friction-adaptive foot-slip term (mjlab's foot_slip
+on the tangential speed of feet in contact). Positive functions are rewards, the sign of the scale
+makes a term a penalty.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from woi.envs.geometry import quat_rotate_inverse
+from woi.sim.base import SimState
+
+
+@dataclass
+class RewardContext:
+    commands: torch.Tensor          # (N, 3)
+    actions: torch.Tensor           # (N, J)
+    last_actions: torch.Tensor      # (N, J)
+    last_joint_vel: torch.Tensor    # (N, J)
+    stance: torch.Tensor            # (N, F) bool: the gait clock says this leg should be on the ground
+    default_joint_pos: torch.Tensor  # (J,)
+    soft_joint_limits: torch.Tensor  # (J, 2)
+    hip_joint_ids: torch.Tensor     # hip roll and yaw (unitree_rl_gym's hip_pos term)
+    terminated: torch.Tensor        # (N,) bool: fell this step
+    dt: float
+    tracking_sigma: float
+    base_height_target: float
+    feet_swing_height_target: float
+
+
+def _body_lin_vel(s: SimState) -> torch.Tensor:
+    return quat_rotate_inverse(s.base_quat, s.base_lin_vel)
+
+
+def tracking_lin_vel(s: SimState, r: RewardContext) -> torch.Tensor:
+    err = (r.commands[:, :2] - _body_lin_vel(s)[:, :2]).square().sum(dim=1)
+    return torch.exp(-err / r.tracking_sigma)
+
+
+def tracking_ang_vel(s: SimState, r: RewardContext) -> torch.Tensor:
+    err = (r.commands[:, 2] - s.base_ang_vel[:, 2]).square()
+    return torch.exp(-err / r.tracking_sigma)
+
+
+def lin_vel_z(s: SimState, r: RewardContext) -> torch.Tensor:
+    return _body_lin_vel(s)[:, 2].square()
+
+
+def ang_vel_xy(s: SimState, r: RewardContext) -> torch.Tensor:
+    return s.base_ang_vel[:, :2].square().sum(dim=1)
+
+
+def orientation(s: SimState, r: RewardContext) -> torch.Tensor:
+    g = quat_rotate_inverse(s.base_quat, torch.tensor([0.0, 0.0, -1.0]).expand(len(s.base_quat), 3))
+    return g[:, :2].square().sum(dim=1)
+
+
+def base_height(s: SimState, r: RewardContext) -> torch.Tensor:
+    return (s.base_pos[:, 2] - r.base_height_target).square()
+
+
+def dof_acc(s: SimState, r: RewardContext) -> torch.Tensor:
+    return ((s.joint_vel - r.last_joint_vel) / r.dt).square().sum(dim=1)
+
+
+def dof_vel(s: SimState, r: RewardContext) -> torch.Tensor:
+    return s.joint_vel.square().sum(dim=1)
+
+
+def action_rate(s: SimState, r: RewardContext) -> torch.Tensor:
+    return (r.actions - r.last_actions).square().sum(dim=1)
+
+
+def dof_pos_limits(s: SimState, r: RewardContext) -> torch.Tensor:
+    below = (r.soft_joint_limits[:, 0] - s.joint_pos).clamp(min=0)
+    above = (s.joint_pos - r.soft_joint_limits[:, 1]).clamp(min=0)
+    return (below + above).sum(dim=1)
+
+
+def alive(s: SimState, r: RewardContext) -> torch.Tensor:
+    return torch.ones(len(s.base_pos))
+
+
+def hip_pos(s: SimState, r: RewardContext) -> torch.Tensor:
+    return (s.joint_pos - r.default_joint_pos)[:, r.hip_joint_ids].square().sum(dim=1)
+
+
+def contact_no_vel(s: SimState, r: RewardContext) -> torch.Tensor:
+    return (s.foot_vel.square().sum(dim=-1) * s.foot_contact.float()).sum(dim=1)
+
+
+def feet_swing_height(s: SimState, r: RewardContext) -> torch.Tensor:
+    swing = ~s.foot_contact
+    return ((s.foot_pos[..., 2] - r.feet_swing_height_target).square() * swing.float()).sum(dim=1)
+
+
+def contact(s: SimState, r: RewardContext) -> torch.Tensor:
+    """Feet touching the ground when the gait clock says stance, and lifted in swing."""
+    return (s.foot_contact == r.stance).float().sum(dim=1)
+
+
+def torques(s: SimState, r: RewardContext) -> torch.Tensor:
+    return s.joint_torque.square().sum(dim=1)
+
+
+def feet_slip(s: SimState, r: RewardContext) -> torch.Tensor:
+    """Friction-adaptive: tangential (xy) speed of the feet in contact — slipping on low μ."""
+    return (s.foot_vel[..., :2].norm(dim=-1) * s.foot_contact.float()).sum(dim=1)
+
+
+def termination(s: SimState, r: RewardContext) -> torch.Tensor:
+    return r.terminated.float()
+
+
+TERMS = {f.__name__: f for f in (
+    tracking_lin_vel, tracking_ang_vel, lin_vel_z, ang_vel_xy, orientation, base_height, dof_acc,
+    dof_vel, action_rate, dof_pos_limits, alive, hip_pos, contact_no_vel, feet_swing_height, contact,
+    torques, feet_slip, termination)}
