@@ -219,9 +219,9 @@ def test_contact_from_force_uses_threshold():
 @pytest.mark.parametrize(
     "change, match",
     [
-        (dict(dt=0.005), "control period"),
-        (dict(steps=11), "more than the episode length"),
-        (dict(nan_alive=True), "NaN/inf on an alive step"),
+        ({"dt": 0.005}, "control period"),
+        ({"steps": 11}, "more than the episode length"),
+        ({"nan_alive": True}, "NaN/inf on an alive step"),
     ],
 )
 def test_contract_violations_raise(change, match):

@@ -87,21 +87,20 @@ class EvalThresholds:
             if self.success_requires_survival
             else "reached d_target within the time limit before any fall"
         )
-        return "\n".join(
-            [
-                f"Episode: {self.episode_steps} steps at {self.control_hz:g} Hz "
-                f"({self.time_limit_s:g} s); target distance d_target = {self.target_distance_m:g} m "
-                "along +x from the start.",
-                f"Fall: env fall flag, or base height < {self.fall_height_m:g} m, or base tilt > "
-                f"{math.degrees(self.fall_tilt_rad):g}°; the episode ends at the first fall.",
-                f"Success: {success}. Stuck: d_i < d_target and no fall. "
-                "d_i = furthest +x progress of the base before the episode ended.",
-                f"Contact: vertical foot force > {self.contact_force_n:g} N. Slip: horizontal foot "
-                f"speed > {self.slip_speed_mps:g} m/s while in contact; E_slip = slip steps / contact "
-                "steps pooled over all feet, steps and episodes (eq. 13).",
-                "T_trial: time at which d_target was first reached, mean over successful runs.",
-            ]
-        )
+        tilt_deg = math.degrees(self.fall_tilt_rad)
+        lines = [
+            f"Episode: {self.episode_steps} steps at {self.control_hz:g} Hz ({self.time_limit_s:g} s); "
+            f"target distance d_target = {self.target_distance_m:g} m along +x from the start.",
+            f"Fall: env fall flag, or base height < {self.fall_height_m:g} m, or base tilt > "
+            f"{tilt_deg:g}°; the episode ends at the first fall.",
+            f"Success: {success}. Stuck: d_i < d_target and no fall. d_i = furthest +x progress "
+            "of the base before the episode ended.",
+            f"Contact: vertical foot force > {self.contact_force_n:g} N. Slip: horizontal foot speed "
+            f"> {self.slip_speed_mps:g} m/s while in contact; E_slip = slip steps / contact steps "
+            "pooled over all feet, steps and episodes (eq. 13).",
+            "T_trial: time at which d_target was first reached, mean over successful runs.",
+        ]
+        return "\n".join(lines)
 
 
 DEFAULT_COMMAND = (1.0, 0.0, 0.0)
@@ -175,7 +174,7 @@ class EvalConfig:
                             help=f"success distance in m (default {t.target_distance_m})")
 
     @classmethod
-    def from_args(cls, args: argparse.Namespace) -> "EvalConfig":
+    def from_args(cls, args: argparse.Namespace) -> EvalConfig:
         thresholds = EvalThresholds(
             slip_speed_mps=args.v_slip,
             contact_force_n=args.contact_force,

@@ -120,9 +120,13 @@ class EpisodeBatch:
             raise EpisodeBatchError(
                 f"foot_vel must be (N={n}, T={t}, F={f}, 3), got shape {self.foot_vel.shape}"
             )
-        if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
+        try:
+            dt = float(self.dt)
+        except (TypeError, ValueError):
+            dt = math.nan
+        if not (math.isfinite(dt) and dt > 0):
             raise EpisodeBatchError(f"dt={self.dt!r} must be a positive number of seconds")
-        self.dt = float(self.dt)
+        self.dt = dt
         if self.start_pos is not None:
             self.start_pos = np.asarray(self.start_pos, dtype=float)
             if self.start_pos.shape != (n, 3):
@@ -211,7 +215,7 @@ class EpisodeMetrics:
     contact_steps: np.ndarray  # (N,) int, foot-steps in contact
 
     @classmethod
-    def concat(cls, parts: list["EpisodeMetrics"]) -> "EpisodeMetrics":
+    def concat(cls, parts: list[EpisodeMetrics]) -> EpisodeMetrics:
         if not parts:
             raise ValueError("EpisodeMetrics.concat needs at least one part")
         return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)})
@@ -220,9 +224,12 @@ class EpisodeMetrics:
     def n_episodes(self) -> int:
         return int(self.fell.shape[0])
 
-    def summarize(self, scenario: str = "") -> "ScenarioResult":
+    def summarize(self, scenario: str = "") -> ScenarioResult:
         n = self.n_episodes
-        pct = lambda mask: 100.0 * float(np.count_nonzero(mask)) / n  # noqa: E731
+
+        def pct(mask: np.ndarray) -> float:
+            return 100.0 * float(np.count_nonzero(mask)) / n
+
         contacts = int(self.contact_steps.sum())
         slips = int(self.slip_steps.sum())
         has_contact = self.contact_steps > 0
@@ -266,7 +273,7 @@ class ScenarioResult:
     n_truncated: int
 
     @property
-    def N(self) -> int:  # noqa: N802 — the paper's symbol
+    def N(self) -> int:
         return self.n_episodes
 
     def to_dict(self) -> dict:
@@ -275,7 +282,7 @@ class ScenarioResult:
         return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in out.items()}
 
     @classmethod
-    def from_dict(cls, data: dict) -> "ScenarioResult":
+    def from_dict(cls, data: dict) -> ScenarioResult:
         names = {f.name for f in fields(cls)}
         unknown = set(data) - names
         if unknown:

@@ -106,13 +106,13 @@ class Scenario:
             check_mu(mu, self.name)
 
     @classmethod
-    def uniform(cls, mu: float) -> "Scenario":
+    def uniform(cls, mu: float) -> Scenario:
         return cls(name=f"mu={_fmt(mu)}", mus=(float(mu),))
 
     @classmethod
     def transition(
         cls, mu_start: float, mu_end: float, at: float = PAPER_TRANSITION_DISTANCE_M
-    ) -> "Scenario":
+    ) -> Scenario:
         name = f"{_fmt(mu_start)}->{_fmt(mu_end)}"
         if float(at) != PAPER_TRANSITION_DISTANCE_M:
             name += f"@{_fmt(at)}"

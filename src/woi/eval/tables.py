@@ -229,14 +229,14 @@ def write_table2(
     methods: Sequence[str] | None = None,
     scenarios: Sequence[str] | None = None,
     stem: str = "table2",
+    title: str = "Comparison on uniform friction and friction transitions (Table 2 style)",
     **kw,
 ) -> dict[str, Path]:
     """Table 2 style: the given methods (default: all in ``results``) over the scenarios run."""
     methods = list(results) if methods is None else list(methods)
     scenarios = scenario_order(results) if scenarios is None else list(scenarios)
     return write_table(
-        Path(out_dir) / stem, results, [(None, methods)], scenarios,
-        "Comparison on uniform friction and friction transitions (Table 2 style)", thresholds, **kw,
+        Path(out_dir) / stem, results, [(None, methods)], scenarios, title, thresholds, **kw
     )
 
 
@@ -247,13 +247,11 @@ def write_table3(
     sections: Sequence[Section] = TABLE3_SECTIONS,
     scenarios: Sequence[str] = TABLE3_SCENARIOS,
     stem: str = "table3",
+    title: str = "Ablations (Table 3 style)",
     **kw,
 ) -> dict[str, Path]:
     """Table 3 style: ablation sections over μ = 0.3, μ = 0.8, 1.0→0.1, 1.0→0.3."""
-    return write_table(
-        Path(out_dir) / stem, results, sections, scenarios,
-        "Ablations (Table 3 style)", thresholds, **kw,
-    )
+    return write_table(Path(out_dir) / stem, results, sections, scenarios, title, thresholds, **kw)
 
 
 def save_results(path: str | Path, results: Results, metadata: Mapping | None = None) -> Path:
