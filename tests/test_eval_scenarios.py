@@ -139,3 +139,21 @@ def test_cli_arguments_round_trip():
     assert cfg.scenarios == ("mu=0.4", "0.8->0.2@1.5")
     assert cfg.thresholds.slip_speed_mps == 0.2
     assert EvalConfig.from_args(parser.parse_args([])) == EvalConfig()
+
+
+def test_tile_mus_for_the_env_floor():
+    """The env's floor: 0.5 m tiles from x = -4 m. A robot starting at x = 0 meets μ = 0.1 from the
+    tile [0.5, 1.0) on; one starting at x = 1.0 from [1.5, 2.0) on."""
+    edges = -4.0 + 0.5 * np.arange(65)
+    s = parse_scenario("1.0->0.1")
+    mus = s.tile_mus(edges, 0.0)
+    assert mus.shape == (64,)
+    first_ice = int(np.flatnonzero(mus == 0.1)[0])
+    assert edges[first_ice] == 0.5 and (mus[:first_ice] == 1.0).all() and (mus[first_ice:] == 0.1).all()
+    both = s.tile_mus(edges, np.array([0.0, 1.0]))
+    assert both.shape == (2, 64)
+    assert edges[np.flatnonzero(both[1] == 0.1)[0]] == 1.5
+    np.testing.assert_allclose(s.boundary_offset(edges, np.array([0.0, 0.1, 0.25])), [0.0, 0.1, 0.25])
+    assert parse_scenario("mu=0.3").boundary_offset(edges, 0.1) == 0.0
+    with pytest.raises(ScenarioError, match="increasing"):
+        s.tile_mus(edges[::-1])

@@ -134,6 +134,30 @@ class Scenario:
         index = np.searchsorted(np.asarray(self.boundaries, dtype=float), x, side="right")
         return np.asarray(self.mus, dtype=float)[index]
 
+    def tile_mus(self, tile_edges: np.ndarray, start_x: np.ndarray | float = 0.0) -> np.ndarray:
+        """μ of each floor tile for robots starting at world ``start_x`` (scalar or (N,)), for a floor
+        of tiles along +x with world edges ``tile_edges`` (n_tiles + 1,): each tile takes the μ at
+        its centre, so a transition lands on the tile edge nearest to it (see
+        ``boundary_offset``). Returns (n_tiles,) for a scalar start, else (N, n_tiles)."""
+        edges = np.asarray(tile_edges, dtype=float)
+        if edges.ndim != 1 or edges.size < 2 or np.any(np.diff(edges) <= 0):
+            raise ScenarioError(f"tile_edges must be increasing x positions, got shape {edges.shape}")
+        centres = (edges[:-1] + edges[1:]) / 2
+        start = np.asarray(start_x, dtype=float)
+        return self.mu_at(centres - start[..., None])
+
+    def boundary_offset(self, tile_edges: np.ndarray, start_x: np.ndarray | float = 0.0) -> np.ndarray:
+        """Largest distance (m) between a transition of this scenario and the tile edge that
+        ``tile_mus`` puts it on, per start (0 for a uniform surface). A runner that starts robots
+        off the tile grid should check this against its tolerance."""
+        edges = np.asarray(tile_edges, dtype=float)
+        start = np.asarray(start_x, dtype=float)
+        if not self.boundaries:
+            return np.zeros(start.shape)
+        world = np.asarray(self.boundaries)[None, :] + start.reshape(-1, 1)  # (S, B)
+        gap = np.abs(world[..., None] - edges[None, None, :]).min(axis=-1).max(axis=-1)
+        return gap.reshape(start.shape)
+
 
 def paper_scenarios(which: str = "paper") -> list[Scenario]:
     """The paper's Table 2 suite (``"paper"``), or its ``"uniform"`` / ``"transitions"`` half."""
