@@ -245,3 +245,26 @@ def test_bad_shapes_and_masks_raise():
         _batch(np.zeros((1, 4)), fell=np.full((1, 4), 0.5))
     with pytest.raises(EpisodeBatchError, match="base_pos must be"):
         EpisodeBatch(np.zeros((4, 3)), np.zeros(4, bool), np.zeros((4, 2, 3)), np.ones((4, 2), bool), DT)
+
+
+def test_recorder_builds_the_same_batch_from_steps():
+    """Step-by-step recording (with torch tensors, as the env gives them) equals the hand-made batch."""
+    import torch
+
+    from woi.eval.metrics import EpisodeRecorder
+
+    b = _outcome_runs()
+    rec = EpisodeRecorder(TH, start_pos=torch.as_tensor(b.start_pos))
+    force = np.where(b.foot_contact, 300.0, 0.0)
+    for t in range(b.n_steps):
+        rec.record(torch.as_tensor(b.base_pos[:, t]), torch.as_tensor(b.fell[:, t]),
+                   torch.as_tensor(b.foot_vel[:, t]), torch.as_tensor(force[:, t]),
+                   alive=b.alive_mask[:, t])
+    assert rec.n_steps == 10
+    assert evaluate(rec.batch(), TH) == evaluate(b, TH)
+    with pytest.raises(EpisodeBatchError, match="more than episode_steps"):
+        rec.record(b.base_pos[:, 0], b.fell[:, 0], b.foot_vel[:, 0], force[:, 0], alive=b.alive_mask[:, 0])
+    rec2 = EpisodeRecorder(TH)
+    rec2.record(b.base_pos[:, 0], b.fell[:, 0], b.foot_vel[:, 0], force[:, 0])
+    with pytest.raises(EpisodeBatchError, match="same optional arrays"):
+        rec2.record(b.base_pos[:, 1], b.fell[:, 1], b.foot_vel[:, 1], force[:, 1], base_tilt=np.zeros(5))

@@ -30,11 +30,13 @@ class EvalThresholds:
     # Contact: vertical foot force above this. 5 N is humanoid-gym's foot-contact threshold (the DWL
     # authors' code base); ~1.5 % of the G1's ~34 kg weight, so a grazing swing foot does not count.
     contact_force_n: float = 5.0
-    # Slip (eq. 13): horizontal speed of a foot in contact above this. A planted foot in MuJoCo's
-    # soft contact creeps at mm/s to a few cm/s, while a sliding foot on ice moves at a sizeable
-    # fraction of the 1 m/s command. 0.15 m/s (3 mm per 20 ms control step, 15 % of the command)
-    # sits well above planted-foot noise and touchdown/lift-off transients yet catches any real
-    # slide; with it a good gait slips on ~1 % of contact steps, the order of the paper's WoI rates.
+    # Slip (eq. 13): horizontal speed of a foot in contact above this. Measured on this project's
+    # scene (cpu preset, G1 standing under PD on μ = 1.0, 8 envs × 45 steps): planted-foot xy speed
+    # median 1.6 mm/s, 99th percentile 3.2 mm/s; on μ = 0.1 the 99th percentile is 0.32 m/s.
+    # A foot sliding on ice moves at a sizeable fraction of the 1 m/s command. 0.15 m/s (3 mm per
+    # 20 ms control step, 15 % of the command) is ~50× the planted-foot noise, above touchdown and
+    # lift-off transients, and still catches any real slide; the paper's low slip rates (~0.1–7 %)
+    # also point to a threshold well above contact noise.
     slip_speed_mps: float = 0.15
     # Success (eq. 11): distance along +x from the start, within the time limit.
     target_distance_m: float = 5.0

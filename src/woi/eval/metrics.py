@@ -4,7 +4,8 @@ Data contract — what the runner that steps the env must fill in
 =================================================================
 The runner records N episodes of one scenario for T ≤ ``EvalThresholds.episode_steps`` control
 steps and hands an ``EpisodeBatch`` of numpy arrays (torch tensors: ``.cpu().numpy()``) to
-``evaluate(batch, thresholds, scenario=name)``:
+``evaluate(batch, thresholds, scenario=name)`` — or calls ``EpisodeRecorder.record(...)`` once per
+control step and takes ``recorder.batch()``:
 
 * ``base_pos`` (N, T, 3) float — world position of the base (pelvis) **after** control step t
   (time (t+1)·dt), recorded *before* any auto-reset of that env, so the step on which an episode
@@ -178,6 +179,55 @@ class EpisodeBatch:
 
     def start(self) -> np.ndarray:
         return self.base_pos[:, 0] if self.start_pos is None else self.start_pos
+
+
+def _to_numpy(x) -> np.ndarray:
+    """numpy view of a numpy array or a torch tensor (on any device) without importing torch."""
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+class EpisodeRecorder:
+    """Fills an ``EpisodeBatch`` one control step at a time, for a runner stepping N envs together.
+
+    Call ``record(...)`` after every control step with that step's state (before any auto-reset),
+    then ``batch()``. Arrays may be numpy or torch. Foot contact comes from the vertical foot force
+    and the thresholds' ``contact_force_n``, so the printed threshold is the one applied.
+    """
+
+    def __init__(self, thresholds: EvalThresholds, start_pos=None) -> None:
+        self.thresholds = thresholds
+        self.start_pos = None if start_pos is None else _to_numpy(start_pos).astype(float)
+        self._steps: dict[str, list[np.ndarray]] = {}
+
+    def record(self, base_pos, fell, foot_vel, foot_force_z, base_tilt=None, alive=None,
+               mu_contact=None, mu_est=None, mu_pred=None) -> None:
+        if self.n_steps >= self.thresholds.episode_steps:
+            raise EpisodeBatchError(
+                f"recorded more than episode_steps={self.thresholds.episode_steps} steps"
+            )
+        items = {
+            "base_pos": base_pos, "fell": fell, "foot_vel": foot_vel,
+            "foot_contact": contact_from_force(_to_numpy(foot_force_z), self.thresholds),
+            "base_tilt": base_tilt, "alive_mask": alive,
+            "mu_contact": mu_contact, "mu_est": mu_est, "mu_pred": mu_pred,
+        }
+        if self._steps and {k for k, v in items.items() if v is not None} != set(self._steps):
+            raise EpisodeBatchError("record(): give the same optional arrays on every step")
+        for key, value in items.items():
+            if value is not None:
+                self._steps.setdefault(key, []).append(_to_numpy(value).copy())
+
+    @property
+    def n_steps(self) -> int:
+        return len(self._steps.get("base_pos", []))
+
+    def batch(self) -> EpisodeBatch:
+        if not self.n_steps:
+            raise EpisodeBatchError("EpisodeRecorder.batch(): nothing recorded")
+        arrays = {k: np.stack(v, axis=1) for k, v in self._steps.items()}
+        return EpisodeBatch(dt=self.thresholds.dt, start_pos=self.start_pos, **arrays)
 
 
 def episode_extent(batch: EpisodeBatch, thresholds: EvalThresholds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
