@@ -76,7 +76,10 @@ class SceneConfig:
     ls_iterations: int = 20
     tiles: TileConfig = field(default_factory=TileConfig)
     head_camera_pitch_deg: float = 45.0       # below horizontal
-    base_height: float = 0.76                 # initial pelvis height over the floor
+    # Initial pelvis height over the floor. mjlab's keyframe says 0.76, but with this MJCF the feet then
+    # start 3.2 cm inside the floor in both default poses (measured: pelvis-to-sole is 0.794 m), and
+    # the first contact step throws the robot up; 0.8 leaves 8 mm to settle.
+    base_height: float = 0.8
 
     def __post_init__(self) -> None:
         if self.gains not in ("mjlab", "unitree_rl_gym"):
@@ -247,7 +250,7 @@ def build_spec(cfg: SceneConfig, visual: bool = False) -> mujoco.MjSpec:
     _add_head_camera(spec, cfg)
     spec.body(g1.BASE_BODY).pos = [0.0, 0.0, cfg.base_height]
     if visual:
-        spec.worldbody.add_light(pos=[0, 0, 4], dir=[0, 0, -1], directional=True)
+        spec.worldbody.add_light(pos=[0, 0, 4], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
         spec.visual.global_.offwidth = 1280
         spec.visual.global_.offheight = 720
     return spec

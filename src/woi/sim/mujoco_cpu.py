@@ -110,7 +110,7 @@ class MujocoCpuBackend(Backend):
             raise ValueError(f"tile_mu must have {self.num_tiles} tiles per env, got shape {mu.shape}")
         bad = ~np.isfinite(mu) | (mu < MU_RANGE[0]) | (mu > MU_RANGE[1])
         if bad.any():
-            raise ValueError(f"friction μ must be in [{MU_RANGE[0]}, {MU_RANGE[1]}], got {mu[bad][0]!r}")
+            raise ValueError(f"friction μ must be in [{MU_RANGE[0]}, {MU_RANGE[1]}], got {float(mu[bad][0])}")
         for i, row in zip(ids, mu):
             self.models[i].geom_friction[self.tile_ids, 0] = row
 
