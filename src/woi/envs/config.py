@@ -40,6 +40,9 @@ class CommandConfig:
         _check(self.resample_time_s > 0, "commands.resample_time_s", self.resample_time_s, "must be > 0")
         _check(0.0 <= self.standing_fraction <= 1.0, "commands.standing_fraction", self.standing_fraction,
                "must be in [0, 1]")
+        _check(self.heading_stiffness >= 0, "commands.heading_stiffness", self.heading_stiffness, "must be >= 0")
+        _check(self.small_command_zero >= 0, "commands.small_command_zero", self.small_command_zero,
+               "must be >= 0")
 
 
 @dataclass
@@ -72,6 +75,10 @@ class FrictionConfig:
                self.segment_length, "need 0 < low <= high")
         _check(0.0 <= self.curriculum_start_low <= 2.0, "friction.curriculum_start_low",
                self.curriculum_start_low, "must be in [0, 2]")
+        _check(self.curriculum_steps >= 0, "friction.curriculum_steps", self.curriculum_steps, "must be >= 0")
+        if self.curriculum_steps > 0:
+            _check(self.curriculum_start_low <= hi, "friction.curriculum_start_low", self.curriculum_start_low,
+                   f"must be <= friction.mu_range high ({hi})")
 
 
 @dataclass
@@ -93,12 +100,15 @@ class OracleConfig:
         _check(self.rate_hz > 0, "oracle.rate_hz", self.rate_hz, "must be > 0")
         _check(self.noise_std >= 0, "oracle.noise_std", self.noise_std, "must be >= 0")
         _check(0 <= self.dropout <= 1, "oracle.dropout", self.dropout, "must be in [0, 1]")
+        _check(math.isfinite(self.bias), "oracle.bias", self.bias, "must be finite")
 
 
 @dataclass
 class ObservationConfig:
-    history_length: int = 16             # L of the past-state-picture H_t (0.32 s at 50 Hz)
-    estimator_history_length: int = 16   # window of o_est the LSTM estimator runs over
+    # L of the past-state-picture H_t and the estimator's window: 10 steps = 0.2 s at 50 Hz, a quarter of
+    # a gait cycle; longer windows cost the CPU update linearly (measured) for no gain we could show yet.
+    history_length: int = 10
+    estimator_history_length: int = 10
     gait_period_s: float = 0.8           # unitree_rl_gym
     stance_fraction: float = 0.55        # unitree_rl_gym: a leg is in stance for phase < 0.55
     # Scales (unitree_rl_gym): ang vel 0.25, joint vel 0.05, commands (2, 2, 0.25); torques by effort limit.
@@ -119,6 +129,14 @@ class ObservationConfig:
         _check(self.estimator_history_length >= 1, "observations.estimator_history_length",
                self.estimator_history_length, "must be >= 1")
         _check(self.gait_period_s > 0, "observations.gait_period_s", self.gait_period_s, "must be > 0")
+        _check(0 < self.stance_fraction < 1, "observations.stance_fraction", self.stance_fraction,
+               "must be in (0, 1)")
+        for f in ("ang_vel_scale", "joint_vel_scale", "lin_vel_scale"):
+            _check(getattr(self, f) > 0, f"observations.{f}", getattr(self, f), "must be > 0")
+        _check(len(self.command_scale) == 3, "observations.command_scale", self.command_scale,
+               "needs 3 values (v_x, v_y, ω_z)")
+        for f in ("noise_ang_vel", "noise_gravity", "noise_joint_pos", "noise_joint_vel", "noise_torque"):
+            _check(getattr(self, f) >= 0, f"observations.{f}", getattr(self, f), "must be >= 0")
 
 
 # Reward scales (per second; multiplied by the control dt). unitree_rl_gym G1 unless noted.
@@ -156,7 +174,11 @@ class RewardConfig:
     def validate(self, known_terms) -> None:
         unknown = sorted(set(self.scales) - set(known_terms))
         _check(not unknown, "rewards.scales", unknown, f"unknown terms; known: {sorted(known_terms)}")
+        bad = {k: v for k, v in self.scales.items() if not math.isfinite(v)}
+        _check(not bad, "rewards.scales", bad, "scales must be finite")
         _check(self.tracking_sigma > 0, "rewards.tracking_sigma", self.tracking_sigma, "must be > 0")
+        _check(0 < self.soft_dof_pos_limit <= 1, "rewards.soft_dof_pos_limit", self.soft_dof_pos_limit,
+               "must be in (0, 1]")
 
 
 @dataclass
@@ -170,6 +192,7 @@ class TerminationConfig:
         _check(self.episode_length_s > 0, "terminations.episode_length_s", self.episode_length_s, "must be > 0")
         _check(0 < self.max_tilt_rad <= math.pi, "terminations.max_tilt_rad", self.max_tilt_rad,
                "must be in (0, pi]")
+        _check(self.min_base_height >= 0, "terminations.min_base_height", self.min_base_height, "must be >= 0")
 
 
 @dataclass
@@ -184,8 +207,13 @@ class DomainRandConfig:
     enabled: bool = True
 
     def validate(self) -> None:
-        _check(self.motor_strength[0] > 0, "domain_rand.motor_strength", self.motor_strength, "must be > 0")
+        _check(0 < self.motor_strength[0] <= self.motor_strength[1], "domain_rand.motor_strength",
+               self.motor_strength, "need 0 < low <= high")
+        _check(self.added_base_mass[0] <= self.added_base_mass[1], "domain_rand.added_base_mass",
+               self.added_base_mass, "low must be <= high")
         _check(self.push_interval_s > 0, "domain_rand.push_interval_s", self.push_interval_s, "must be > 0")
+        for f in ("base_com_shift", "push_max_vel", "init_joint_noise", "init_base_vel"):
+            _check(getattr(self, f) >= 0, f"domain_rand.{f}", getattr(self, f), "must be >= 0")
 
 
 @dataclass
@@ -208,6 +236,11 @@ class EnvConfig:
     def validate(self, known_reward_terms) -> None:
         _check(self.num_envs >= 1, "num_envs", self.num_envs, "must be >= 1")
         _check(self.action_scale > 0, "action_scale", self.action_scale, "must be > 0")
+        _check(self.action_clip > 0, "action_clip", self.action_clip, "must be > 0")
+        _check(self.nthread is None or self.nthread >= 1, "nthread", self.nthread, "must be None or >= 1")
+        edges = self.scene.tiles.boundaries()
+        _check(edges[0] <= self.start_x[0] <= self.start_x[1] <= edges[-1], "start_x", self.start_x,
+               f"need low <= high inside the floor [{edges[0]}, {edges[-1]}] m")
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "rewards":
