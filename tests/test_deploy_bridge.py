@@ -148,6 +148,10 @@ class FakeRobot:
 
 
 # ----------------------------------------------------------------------------------------- tests
+def is_damping(last: dict | None, kd: float = 8.0) -> bool:
+    return last is not None and last["kp"][:29] == [0.0] * 29 and last["kd"][:29] == [kd] * 29
+
+
 def poll_until(pred, timeout: float, period: float = 0.01):
     """Call pred() until it returns a truthy value or `timeout` s pass; return the last value."""
     end = time.monotonic() + timeout
@@ -251,8 +255,10 @@ def test_bridge_end_to_end_over_loopback_dds():
 
     robot = g1_robot_config()
     tag = f"woi_test_{os.getpid()}_{uuid.uuid4().hex[:8]}"
+    # Timeouts 3× the deployment defaults: the 2 shared cores of CI can starve either process for
+    # 0.1 s; the exact trip times are tested on a fake clock in test_deploy_safety.py.
     cfg = BridgeConfig(domain_id=DOMAIN, interface="lo", lowcmd_topic=f"rt/{tag}/lowcmd",
-                       lowstate_topic=f"rt/{tag}/lowstate", loop_timeout=0.1)
+                       lowstate_topic=f"rt/{tag}/lowstate", loop_timeout=0.3)
     q_hang = robot.default_q + 0.15 * np.sin(np.arange(N_JOINTS))   # slot-specific values
     fake = FakeRobot(cfg.lowcmd_topic, cfg.lowstate_topic, q_hang)
     try:
@@ -267,17 +273,19 @@ def test_bridge_end_to_end_over_loopback_dds():
             assert poll_until(lambda: bridge.latest().tick > tick0, 2.0)
 
             # 2. Start sequence through the safety layer at 50 Hz; the fake robot follows.
-            safety = SafetyLayer(robot, SafetyConfig(state_timeout=0.1))
+            safety = SafetyLayer(robot, SafetyConfig(state_timeout=0.3))
             safety.arm(bridge.latest())
             seq = bridge.start_sequence(StartConfig(zero_torque_s=0.1, ramp_s=0.5, hold_s=0.4))
             loop = FixedRateLoop(RateConfig(hz=50))
             loop.start()
             while not seq.done and loop.index < 200:
                 st = bridge.latest()
-                assert safety.check(st).ok
+                status = safety.check(st)
+                assert status.ok, status.reason
                 bridge.send(safety.filter(seq.step(st, time.monotonic())))
                 loop.wait()
             assert seq.done
+            assert not bridge.loop_watchdog_tripped, "the 50 Hz loop stalled > 0.3 s"
             rep = fake.report()
             assert rep["n_cmd"] >= 40 and rep["n_bad_crc"] == 0
             # The newest stiff command (the loop watchdog may already be damping: see step 4).
@@ -299,25 +307,27 @@ def test_bridge_end_to_end_over_loopback_dds():
             sent_before = bridge.stats.watchdog_commands
             assert poll_until(lambda: bridge.loop_watchdog_tripped, 2.0)
             assert poll_until(lambda: bridge.stats.watchdog_commands > sent_before + 3, 2.0)
-            last = fake.report()["last"]
-            assert last["kp"][:29] == [0.0] * 29 and last["kd"][:29] == [8.0] * 29
+            # The robot receives a command and a report on separate channels with no order between
+            # them, so poll for the robot's view; DDS keeps the order of one writer's samples.
+            assert poll_until(lambda: is_damping(fake.report()["last"]), 3.0, period=0.05)
             # Latched: a normal command is replaced by damping until reset.
-            assert bridge.send(JointCommand.pd(robot.default_q, robot.kp, robot.kd)) is False
+            hold = JointCommand.pd(robot.default_q, robot.kp, robot.kd)
+            assert bridge.send(hold) is False
             bridge.reset_loop_watchdog()
-            assert bridge.send(safety.filter(JointCommand.pd(robot.default_q, robot.kp, robot.kd)))
+            assert poll_until(lambda: bridge.send(safety.filter(hold))
+                              and not is_damping(fake.report()["last"]), 3.0, period=0.02)
 
             # 5. The robot's state stream stops: the safety layer damps within its timeout.
             fake.send("stop_state")
-            status = poll_until(lambda: (bridge.send(safety.filter(
-                JointCommand.pd(robot.default_q, robot.kp, robot.kd))),
-                safety.check(bridge.latest()))[1].mode is SafetyMode.DAMPING, 3.0, period=0.02)
+            status = poll_until(lambda: (bridge.send(safety.filter(hold)),
+                                         safety.check(bridge.latest()))[1].mode is SafetyMode.DAMPING,
+                                3.0, period=0.02)
             assert status, f"safety layer did not damp: {safety.mode}, {safety.reason}"
             assert "stalled" in safety.reason
-            cmd = safety.filter(JointCommand.pd(robot.default_q, robot.kp, robot.kd))
-            bridge.send(cmd)
-            assert poll_until(lambda: fake.report()["last"]["kp"][:29] == [0.0] * 29, 2.0,
-                              period=0.05)
-            assert fake.report()["last"]["kd"][:29] == [8.0] * 29
+            # Every command out of the layer is now damping, and that is what reaches the robot.
+            assert poll_until(lambda: (bridge.send(safety.filter(hold)),
+                                       is_damping(fake.report()["last"]))[1], 3.0, period=0.02)
+            assert not bridge.loop_watchdog_tripped   # this damping came from the safety layer
     finally:
         fake.close()
 

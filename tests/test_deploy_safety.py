@@ -95,6 +95,17 @@ def test_filter_clamps_targets_to_limits_and_step(robot):
     assert out.q[i_knee] == pytest.approx(robot.q_max[i_knee] - cfg.position_margin)
 
 
+def test_filter_accepts_bare_targets_with_nominal_gains(robot):
+    layer, _ = armed(robot)
+    target = robot.default_q + 0.1
+    out = layer.filter(target)
+    np.testing.assert_allclose(out.q, target)
+    np.testing.assert_allclose(out.kp, robot.kp)
+    np.testing.assert_allclose(out.kd, robot.kd)
+    with pytest.raises(ValueError, match=r"shape \(29,\)"):
+        layer.filter(np.zeros(12))
+
+
 def test_filter_clamps_gains_and_torque(robot):
     layer, _ = armed(robot, SafetyConfig(max_target_offset=2.0))
     q_meas = robot.default_q

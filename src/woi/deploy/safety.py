@@ -6,7 +6,7 @@ a simulator or a test with a fake clock. The runtime loop uses it as
     state = bridge.latest()
     status = safety.check(state)          # watchdog, fall and sanity checks; may latch damping
     ...                                   # observations, policy → PD targets
-    cmd = safety.filter(JointCommand.pd(targets, kp, kd))   # clamped, or damping when not ACTIVE
+    cmd = safety.filter(targets)          # or a JointCommand; clamped, or damping when not ACTIVE
     bridge.send(cmd)
 
 Modes (`SafetyMode`):
@@ -237,9 +237,17 @@ class SafetyLayer:
             self._state = state
         return SafetyStatus(self.mode, self.reason, age, tilt)
 
-    def filter(self, cmd: JointCommand) -> JointCommand:
-        """The command to send: `cmd` clamped while ACTIVE, else damping (or zero torque)."""
+    def filter(self, cmd: JointCommand | np.ndarray) -> JointCommand:
+        """The command to send: `cmd` clamped while ACTIVE, else damping (or zero torque).
+
+        `cmd` may be a bare array of joint position targets; it then gets the robot config's
+        nominal kp/kd."""
         n = self.robot.num_joints
+        if not isinstance(cmd, JointCommand):
+            targets = np.asarray(cmd, dtype=np.float64)
+            if targets.shape != (n,):
+                raise ValueError(f"position targets must have shape ({n},), got {targets.shape}")
+            cmd = JointCommand.pd(targets, self.robot.kp, self.robot.kd)
         self.counters.commands += 1
         if self.mode is SafetyMode.INACTIVE:
             self.counters.damped += 1

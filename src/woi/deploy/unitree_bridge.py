@@ -63,8 +63,8 @@ def sdk() -> SimpleNamespace:
                                                     unitree_hg_msg_dds__LowState_)
             from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowCmd_, LowState_
             from unitree_sdk2py.utils.crc import CRC
-        except ImportError as exc:  # also catches cyclonedds failing to find its C library
-            raise ImportError(f"{SDK_INSTALL_HINT} (import failed: {exc})") from exc
+        except Exception as exc:  # ImportError, or cyclonedds' loader failing to find libddsc
+            raise ImportError(f"{SDK_INSTALL_HINT} (import failed: {type(exc).__name__}: {exc})") from exc
         _SDK = SimpleNamespace(channel=channel, LowCmd_=LowCmd_, LowState_=LowState_, CRC=CRC,
                                new_lowcmd=unitree_hg_msg_dds__LowCmd_,
                                new_lowstate=unitree_hg_msg_dds__LowState_)
@@ -89,7 +89,7 @@ def lowstate_to_state(msg, num_joints: int, stamp: float) -> RobotState:
     """hg LowState_ → RobotState (first `num_joints` motor slots)."""
     motors = msg.motor_state[:num_joints]
     imu = msg.imu_state
-    return RobotState(
+    state = RobotState(
         q=np.array([m.q for m in motors], dtype=np.float64),
         dq=np.array([m.dq for m in motors], dtype=np.float64),
         tau_est=np.array([m.tau_est for m in motors], dtype=np.float64),
@@ -100,6 +100,10 @@ def lowstate_to_state(msg, num_joints: int, stamp: float) -> RobotState:
         tick=int(msg.tick),
         stamp=float(stamp),
     )
+    # Read-only: the bridge hands the same object to every caller of latest() in a tick.
+    for arr in (state.q, state.dq, state.tau_est, state.quat, state.gyro, state.acc):
+        arr.setflags(write=False)
+    return state
 
 
 def state_to_lowstate(state: RobotState, msg=None, mode_pr: int = 0):
