@@ -120,14 +120,18 @@ class OraclePredictor:
 
     def update(self, step: torch.Tensor, field: torch.Tensor, tiles: TileConfig, base_pos: torch.Tensor,
                heading: torch.Tensor, force: torch.Tensor | None = None) -> torch.Tensor:
-        """Advance one control step; envs whose 1 Hz tick is due (or `force`d, e.g. at reset) get a new
-        reading. `step` is each env's step count since reset."""
-        due = (step + self.phase) % self.period_steps == 0
-        if force is not None:
-            due = due | force
+        """Advance one control step: envs whose 1 Hz tick is due get a new reading. `step` is each env's
+        step count since reset. With `force` (the envs just reset), only those envs get a reading, off
+        the clock: the clock's readings of this control step were taken by the call before, and a
+        second draw would give ticking envs two chances against dropout."""
+        if force is None:
+            due = (step + self.phase) % self.period_steps == 0
+            was_updated = torch.zeros_like(self.updated)
+        else:
+            due, was_updated = force, self.updated
         if not self.cfg.enabled:
             self.value[:] = self.cfg.disabled_value
-            self.updated = due
+            self.updated = due | was_updated
             return self.value
         dropped = torch.rand(len(due), generator=self.gen) < self.cfg.dropout
         if force is not None:
@@ -136,5 +140,5 @@ class OraclePredictor:
         truth = mu_at(field, tiles, self.ahead_x(base_pos, heading))
         noisy = truth + self.cfg.bias + self.cfg.noise_std * torch.randn(len(due), generator=self.gen)
         self.value = torch.where(due, noisy.clamp(0.0, 1.0), self.value)
-        self.updated = due
+        self.updated = due | was_updated
         return self.value
