@@ -26,6 +26,19 @@ PREFIX="${CYCLONEDDS_PREFIX:-${XDG_CACHE_HOME:-$HOME/.cache}/woi/cyclonedds-pref
 
 log() { echo "[install_unitree_sdk] $*" >&2; }
 
+# Run a command with its output kept in a log that is shown only if the command fails.
+quiet() {
+  local out
+  out="$(mktemp)"
+  if ! "$@" >"${out}" 2>&1; then
+    cat "${out}" >&2
+    rm -f "${out}"
+    log "failed: $*"
+    return 1
+  fi
+  rm -f "${out}"
+}
+
 check_import() {
   "$PYTHON" - <<EOF 2>/dev/null
 from importlib.metadata import version
@@ -53,10 +66,15 @@ if ! dpkg-query -W -f='${Status}' cyclonedds-dev 2>/dev/null | grep -q "install 
   # Only refresh the package lists when apt doesn't know the package yet (fast path in CI images).
   if ! apt-cache show cyclonedds-dev >/dev/null 2>&1; then
     log "apt-get update"
-    $SUDO apt-get update -qq
+    quiet $SUDO apt-get update -qq
   fi
   log "apt-get install cyclonedds-dev"
-  $SUDO apt-get install -y -qq --no-install-recommends cyclonedds-dev >/dev/null
+  if ! quiet $SUDO apt-get install -y -qq --no-install-recommends cyclonedds-dev; then
+    # Lists known but stale (the .deb moved on the mirror): refresh once and retry.
+    log "retrying after apt-get update"
+    quiet $SUDO apt-get update -qq
+    quiet $SUDO apt-get install -y -qq --no-install-recommends cyclonedds-dev
+  fi
 fi
 deb_version="$(dpkg-query -W -f='${Version}' cyclonedds-dev)"
 if [[ "${deb_version}" != "${CYCLONEDDS_VERSION}"* ]]; then
@@ -78,7 +96,8 @@ ln -sfn /usr/bin "${PREFIX}/bin"
 
 # --- 3. the Python packages ----------------------------------------------------------------------
 log "pip install cyclonedds==${CYCLONEDDS_VERSION} ${SDK_PACKAGE} (builds the binding from source)"
-CYCLONEDDS_HOME="${PREFIX}" "$PYTHON" -m pip install -q --disable-pip-version-check \
+export CYCLONEDDS_HOME="${PREFIX}"
+quiet "$PYTHON" -m pip install -q --disable-pip-version-check \
   --root-user-action=ignore --no-input "cyclonedds==${CYCLONEDDS_VERSION}" "${SDK_PACKAGE}"
 
 # --- 4. check ------------------------------------------------------------------------------------

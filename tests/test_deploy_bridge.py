@@ -21,6 +21,11 @@ import uuid
 import numpy as np
 import pytest
 
+from woi.deploy.unitree_bridge import SDK_INSTALL_HINT, sdk_available
+
+# Skip only when unitree_sdk2py (or the cyclonedds it needs) cannot be imported.
+requires_sdk = pytest.mark.skipif(not sdk_available(), reason=f"not importable: {SDK_INSTALL_HINT}")
+
 N_JOINTS = 29
 MODE_MACHINE = 5         # what the fake robot reports; the bridge must echo it
 DOMAIN = 1
@@ -216,9 +221,8 @@ def test_start_sequence_phases_on_a_fake_clock():
     assert seq.done
 
 
+@requires_sdk
 def test_conversions_roundtrip_with_valid_crc():
-    pytest.importorskip("unitree_sdk2py", reason="unitree_sdk2py not installed "
-                        "(run scripts/install_unitree_sdk.sh)")
     from woi.deploy.robot_config import JointCommand, RobotState
     from woi.deploy.unitree_bridge import (command_to_lowcmd, crc_ok, lowcmd_to_command,
                                            lowstate_to_state, state_to_lowstate)
@@ -245,9 +249,8 @@ def test_conversions_roundtrip_with_valid_crc():
     assert (back.mode_machine, back.tick, back.stamp) == (3, 1234, 7.0)
 
 
+@requires_sdk
 def test_bridge_end_to_end_over_loopback_dds():
-    pytest.importorskip("unitree_sdk2py", reason="unitree_sdk2py not installed "
-                        "(run scripts/install_unitree_sdk.sh)")
     from woi.deploy.rate import FixedRateLoop, RateConfig
     from woi.deploy.robot_config import JointCommand, g1_robot_config
     from woi.deploy.safety import SafetyConfig, SafetyLayer, SafetyMode

@@ -3,6 +3,7 @@
 Deadlines are absolute (t0 + k·period on `time.perf_counter`), so sleep overshoot never
 accumulates into drift. Each wait sleeps until `spin` seconds before the deadline and busy-waits the
 rest: OS sleeps overshoot by 0.05–1 ms, a spin of 0.5 ms takes that out at the cost of a little CPU.
+The spin holds the GIL, so it is kept short: the DDS reader threads must still get to run.
 
 When the work of a tick runs past its deadline the tick is an *overrun*: the next tick starts at
 once. If it is late by a whole period or more, the missed deadlines are *skipped* (counted) and the
