@@ -221,3 +221,33 @@ def test_gain_scaling_changes_the_torque():
         expected = 150.0 * scale * (t[env, 3] - s.joint_pos[env, 3]) - 4.0 * s.joint_vel[env, 3]
         assert float(s.joint_torque[env, 3]) == pytest.approx(float(expected), rel=1e-4, abs=1e-3)
     backend.close()
+
+
+# ---------------------------------------------------------------- stepping pattern and `woi sim`
+def test_stepping_pattern_lifts_each_leg_in_turn():
+    from woi.sim.stepping import SteppingConfig, SteppingPattern
+
+    cfg = scene.CPU_SCENE
+    pattern = SteppingPattern(cfg, 2, SteppingConfig(amplitude=0.1, frequency=1.0))
+    pattern.phase[:] = 0.0
+    knee_l, knee_r = cfg.actuated_joints.index("left_knee_joint"), cfg.actuated_joints.index("right_knee_joint")
+    quarter = pattern.targets(np.array([0.25, 0.75]))          # sin = +1 then −1
+    default = cfg.default_joint_pos()
+    assert quarter[0, knee_l] == pytest.approx(default[knee_l] + 0.2) and quarter[0, knee_r] == pytest.approx(default[knee_r])
+    assert quarter[1, knee_r] == pytest.approx(default[knee_r] + 0.2) and quarter[1, knee_l] == pytest.approx(default[knee_l])
+    with pytest.raises(ValueError, match="0.9"):
+        SteppingConfig(amplitude=0.9)
+
+
+def test_woi_sim_command_runs_and_summarises(capsys):
+    from woi.cli import main
+
+    assert main(["sim", "--envs", "4", "--seconds", "0.3", "--mu", "0.1", "1.0", "--no-progress", "--json"]) == 0
+    import json
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["envs"] == 4 and summary["control_steps"] == 15
+    assert [r["mu"] for r in summary["per_mu"]] == [0.1, 1.0]
+    assert 0.6 < summary["base_height_mean"] < 0.85 and summary["unstable_steps"] == 0
+    assert summary["contact_share_left"] > 0.5
+    assert main(["sim", "--preset", "walk", "--no-progress"]) == 2
+    assert "['cpu', 'paper']" in capsys.readouterr().err
