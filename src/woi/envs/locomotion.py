@@ -292,13 +292,15 @@ class LocomotionEnv(VecEnv):
             self.obs_history.fill(reset_ids, column[reset_ids])
             self.est_history.fill(reset_ids, est[reset_ids])
         mu_pred = ob.mu_pred(clean, ctx)
-        critic = torch.cat([ob.actor_obs(clean, ctx), mu_pred, ob.privileged_obs(clean, ctx)], dim=-1)
+        privileged = ob.privileged_obs(clean, ctx)
+        critic = torch.cat([ob.actor_obs(clean, ctx), mu_pred, privileged], dim=-1)
         obs = TensorDict({
             "policy": actor,
             "history": self.obs_history.buffer,
             "mu_pred": mu_pred,
             "estimator": self.est_history.buffer.transpose(1, 2),   # (N, L_est, D): time-major for the LSTM
             "critic": critic,
+            "privileged": privileged,
             "mu_contact": ob.mu_contact(clean, ctx),
         }, batch_size=[self.num_envs])
         for key, value in obs.items():

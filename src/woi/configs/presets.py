@@ -1,0 +1,84 @@
+"""Presets and methods as small diffs of the base configs.
+
+Presets pick the robot model and physics (`cpu`: 12 leg DoF on 2 CPU cores; `paper`: 29 DoF, the
+paper's setting, the config to run on a GPU). Methods pick the policy architecture, its
+observations and its friction range (paper Table 1 and §4.1 ablations).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field, replace
+
+from woi.assets.scene import CPU_SCENE, PAPER_SCENE
+from woi.envs.config import EnvConfig, FrictionConfig, OracleConfig
+from woi.rl.config import ModelConfig, TrainConfig
+
+PRESETS = ("cpu", "paper")
+METHODS = ("woi", "wo_vlm", "wo_estimator", "wo_both", "woi_1dcnn", "woi_lstm", "legged_gym", "dwl")
+
+
+@dataclass
+class Experiment:
+    preset: str
+    method: str
+    env: EnvConfig
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+def env_config(preset: str) -> EnvConfig:
+    if preset == "cpu":
+        # Friction curriculum: start on μ ≥ 0.6 and widen to the full range over ~9M env steps, so
+        # the policy learns to walk before it learns ice (facts/cpu-training-probe.md: walking took
+        # ~14M steps on high μ alone).
+        env = EnvConfig(scene=CPU_SCENE, num_envs=256)
+        env.friction = replace(env.friction, curriculum_start_low=0.6, curriculum_steps=36_000)
+        return env
+    if preset == "paper":
+        # mjlab's per-joint action scale 0.25·effort/kp is ~0.55–0.9 rad for the legs; we keep one
+        # scalar (0.25 rad, unitree_rl_gym) so both presets share the action semantics.
+        return EnvConfig(scene=PAPER_SCENE, num_envs=4096)
+    raise ValueError(f"unknown preset {preset!r}; choose one of {PRESETS}")
+
+
+def _method_diff(method: str, env: EnvConfig, model: ModelConfig) -> tuple[EnvConfig, ModelConfig]:
+    if method == "woi":
+        return env, model
+    if method == "wo_vlm":
+        return replace(env, oracle=replace(env.oracle, enabled=False)), replace(model, use_mu_pred=False)
+    if method == "wo_estimator":
+        return env, replace(model, use_estimator=False)
+    if method == "wo_both":
+        return (replace(env, oracle=replace(env.oracle, enabled=False)),
+                replace(model, use_mu_pred=False, use_estimator=False))
+    if method == "woi_1dcnn":
+        return env, replace(model, history_encoder="cnn1d")
+    if method == "woi_lstm":
+        return env, replace(model, history_encoder="lstm")
+    if method == "legged_gym":
+        # MLP on proprioception, no history, no friction input; μ ∈ [0.5, 1.25] (paper Table 1).
+        env = replace(env, friction=replace(env.friction, mu_range=(0.5, 1.25)),
+                      oracle=replace(env.oracle, enabled=False))
+        return env, replace(model, actor="mlp")
+    if method == "dwl":
+        # Denoising world model over the proprioceptive history; μ ∈ [0.2, 2.0] (paper Table 1).
+        env = replace(env, friction=replace(env.friction, mu_range=(0.2, 2.0)),
+                      oracle=replace(env.oracle, enabled=False))
+        return env, replace(model, actor="dwl")
+    raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
+
+
+def experiment(preset: str = "cpu", method: str = "woi") -> Experiment:
+    env = env_config(preset)
+    train = TrainConfig()
+    if preset == "paper":
+        train = replace(train, model=replace(train.model, hidden_dims=(512, 256, 128)), max_iterations=30000)
+    env, model = _method_diff(method, env, train.model)
+    return Experiment(preset, method, env, replace(train, model=model))
+
+
+def clone(exp: Experiment) -> Experiment:
+    return copy.deepcopy(exp)
+
+
+__all__ = ["Experiment", "experiment", "env_config", "PRESETS", "METHODS", "FrictionConfig", "OracleConfig"]

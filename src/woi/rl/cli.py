@@ -1,0 +1,66 @@
+"""`woi train` and `woi export`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from woi.configs.presets import METHODS, PRESETS, experiment
+
+
+def _train(args: argparse.Namespace) -> int:
+    from woi.rl.trainer import Trainer  # noqa: PLC0415 — keeps `woi --help` fast
+
+    exp = experiment(args.preset, args.method)
+    if args.num_envs:
+        exp.env.num_envs = args.num_envs
+    if args.steps_per_env:
+        exp.train.num_steps_per_env = args.steps_per_env
+    if args.lr:
+        exp.train.ppo.learning_rate = args.lr
+    if args.save_interval:
+        exp.train.save_interval = args.save_interval
+    exp.train.seed = args.seed
+    exp.train.logger = args.logger
+    run_dir = Path(args.run_dir or f"runs/{args.preset}_{args.method}_s{args.seed}")
+    if args.resume and not (run_dir / "checkpoints" / "latest.pt").exists():
+        raise SystemExit(f"--resume: no checkpoint at {run_dir / 'checkpoints' / 'latest.pt'}")
+    if not args.resume and (run_dir / "checkpoints" / "latest.pt").exists():
+        raise SystemExit(f"{run_dir} already holds a run; pass --resume to continue it or choose --run-dir")
+    trainer = Trainer(exp, run_dir, resume=args.resume)
+    print(f"run dir: {run_dir}  (iteration {trainer.iteration}, {trainer.env_steps} env steps so far)")
+    trainer.learn(args.iterations, time_limit_s=args.time_limit * 60 if args.time_limit else None)
+    last = trainer.history[-1] if trainer.history else {}
+    print(f"done: iteration {trainer.iteration}, {trainer.env_steps} env steps, "
+          f"{trainer.wall_seconds / 3600:.2f} h, mean reward {last.get('mean_reward', float('nan')):.3f}")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from woi.rl.export import export_policy  # noqa: PLC0415
+    paths = export_policy(args.checkpoint, args.out)
+    for p in paths:
+        print(p)
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("train", help="PPO training of a friction-aware G1 policy (or a baseline / ablation)")
+    p.add_argument("--preset", choices=PRESETS, default="cpu")
+    p.add_argument("--method", choices=METHODS, default="woi")
+    p.add_argument("--iterations", type=int, default=1500)
+    p.add_argument("--time-limit", type=float, default=None, help="stop after this many minutes")
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--steps-per-env", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--save-interval", type=int, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--run-dir", default=None, help="default runs/<preset>_<method>_s<seed>")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
+    p.add_argument("--logger", choices=("tensorboard", "wandb"), default="tensorboard")
+    p.set_defaults(func=_train)
+
+    e = sub.add_parser("export", help="ONNX + TorchScript export of a policy checkpoint for deployment")
+    e.add_argument("checkpoint")
+    e.add_argument("--out", default="exported")
+    e.set_defaults(func=_export)

@@ -1,0 +1,96 @@
+"""Training configuration: the policy model and PPO. Defaults are what trained on this machine's CPU
+(facts/cpu-training-probe.md: rsl_rl PPO, ELU 256-128-64, init std 0.8, 24 steps/env, lr 1e-3
+adaptive, 5 epochs, 4 minibatches); mjlab's G1 values agree on the PPO constants."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+ACTORS = ("woi", "mlp", "dwl")
+
+
+@dataclass
+class ModelConfig:
+    actor: str = "woi"                  # "woi" (Fig. 2), "mlp" (LeggedGym-style), "dwl"
+    history_encoder: str = "cnn2d"      # cnn2d | cnn1d | lstm | none
+    use_mu_pred: bool = True
+    use_estimator: bool = True
+    latent_dim: int = 32
+    estimator_hidden: int = 32
+    hidden_dims: tuple[int, ...] = (256, 128, 64)
+    critic_hidden_dims: tuple[int, ...] = (256, 128, 64)
+    activation: str = "elu"
+    init_std: float = 0.8
+
+    def validate(self) -> None:
+        if self.actor not in ACTORS:
+            raise ValueError(f"model.actor = {self.actor!r}: choose one of {ACTORS}")
+        from woi.models.encoders import ENCODERS  # noqa: PLC0415
+        if self.history_encoder not in ENCODERS:
+            raise ValueError(f"model.history_encoder = {self.history_encoder!r}: choose one of {ENCODERS}")
+
+
+@dataclass
+class PPOConfig:
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    clip_param: float = 0.2
+    gamma: float = 0.99
+    lam: float = 0.95
+    value_loss_coef: float = 1.0
+    entropy_coef: float = 0.01
+    learning_rate: float = 1e-3
+    max_grad_norm: float = 1.0
+    schedule: str = "adaptive"
+    desired_kl: float = 0.01
+    aux_learning_rate: float = 1e-3
+    aux_epochs: int = 1
+    aux_mini_batches: int = 4
+
+
+@dataclass
+class TrainConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    num_steps_per_env: int = 24
+    max_iterations: int = 3000
+    save_interval: int = 50           # iterations between checkpoints
+    eval_interval: int = 0            # iterations between quick walking evaluations (0: off)
+    seed: int = 0
+    # torch threads for the PPO update (0: all cores). 1 on the 2-core machine: with MuJoCo's pool
+    # threads alive, 2 torch threads made the update 2.5× slower (measured 27 s vs 10.5 s).
+    update_threads: int = 1
+    logger: str = "tensorboard"       # "tensorboard" or "wandb"
+
+    def validate(self) -> None:
+        self.model.validate()
+        if self.num_steps_per_env < 1:
+            raise ValueError(f"num_steps_per_env = {self.num_steps_per_env}: must be >= 1")
+
+    def rsl_rl_dict(self, obs_keys) -> dict:
+        """The dict rsl_rl's PPO.construct_algorithm expects."""
+        m, p = self.model, self.ppo
+        dist = {"class_name": "GaussianDistribution", "init_std": m.init_std}
+        if m.actor == "woi":
+            actor = {"class_name": "woi.models.actor:WoIActor", "history_encoder": m.history_encoder,
+                     "latent_dim": m.latent_dim, "use_mu_pred": m.use_mu_pred, "use_estimator": m.use_estimator,
+                     "estimator_hidden": m.estimator_hidden}
+            actor_groups = [g for g in ("policy", "history", "mu_pred", "estimator") if g in obs_keys]
+        elif m.actor == "dwl":
+            actor = {"class_name": "woi.models.actor:DWLActor", "latent_dim": m.latent_dim}
+            actor_groups = ["policy", "history"]
+        else:
+            actor = {"class_name": "rsl_rl.models:MLPModel"}
+            actor_groups = ["policy"]
+        actor.update(hidden_dims=list(m.hidden_dims), activation=m.activation, obs_normalization=True,
+                     distribution_cfg=dist)
+        return {
+            "num_steps_per_env": self.num_steps_per_env,
+            "obs_groups": {"actor": actor_groups, "critic": ["critic"]},
+            "actor": actor,
+            "critic": {"class_name": "rsl_rl.models:MLPModel", "hidden_dims": list(m.critic_hidden_dims),
+                       "activation": m.activation, "obs_normalization": True},
+            "algorithm": {"class_name": "woi.rl.ppo:AuxiliaryPPO", **asdict(p), "rnd_cfg": None,
+                          "symmetry_cfg": None},
+            "multi_gpu": None,
+        }

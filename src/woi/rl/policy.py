@@ -1,0 +1,90 @@
+"""Loading a trained policy from a checkpoint for evaluation, play, export and deployment."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, fields, replace
+
+import torch
+from rsl_rl.utils import resolve_callable
+from tensordict import TensorDict
+
+from woi.configs.presets import Experiment, experiment
+from woi.envs.config import EnvConfig
+from woi.rl.checkpoint import load_checkpoint
+
+
+@dataclass
+class LoadedPolicy:
+    actor: torch.nn.Module
+    exp: Experiment
+    checkpoint: dict
+
+    @torch.no_grad()
+    def act(self, obs: TensorDict) -> torch.Tensor:
+        """Deterministic actions (the mean of the Gaussian)."""
+        return self.actor(obs)
+
+    @torch.no_grad()
+    def estimate_friction(self, obs: TensorDict) -> torch.Tensor | None:
+        fn = getattr(self.actor, "estimate_friction", None)
+        return fn(obs) if fn else None
+
+
+def _rebuild_env_config(saved: dict, preset: str, method: str) -> EnvConfig:
+    """The env config of the run, from the defaults of its preset/method with the saved values
+    overlaid (so a checkpoint keeps working when new config fields are added later)."""
+    base = experiment(preset, method).env
+    _overlay(base, saved)
+    return base
+
+
+def _overlay(obj, values: dict) -> None:
+    for key, value in values.items():
+        if not hasattr(obj, key):
+            continue
+        current = getattr(obj, key)
+        if hasattr(current, "__dataclass_fields__") and isinstance(value, dict):
+            if getattr(type(current), "__hash__", None) is not None and _is_frozen(current):
+                setattr(obj, key, _rebuild_frozen(current, value))
+            else:
+                _overlay(current, value)
+        elif isinstance(current, tuple) and isinstance(value, list):
+            setattr(obj, key, tuple(tuple(v) if isinstance(v, list) else v for v in value))
+        else:
+            setattr(obj, key, value)
+
+
+def _is_frozen(obj) -> bool:
+    return obj.__dataclass_params__.frozen
+
+
+def _rebuild_frozen(obj, values: dict):
+    changes = {}
+    for f in fields(obj):
+        if f.name not in values:
+            continue
+        cur, val = getattr(obj, f.name), values[f.name]
+        if hasattr(cur, "__dataclass_fields__") and isinstance(val, dict):
+            changes[f.name] = _rebuild_frozen(cur, val)
+        elif isinstance(cur, tuple) and isinstance(val, list):
+            changes[f.name] = tuple(val)
+        else:
+            changes[f.name] = val
+    return replace(obj, **changes)
+
+
+def load_policy(path, expect_preset: str | None = None, expect_method: str | None = None) -> LoadedPolicy:
+    state = load_checkpoint(path, expect_preset, expect_method)
+    preset, method = state["preset"], state["method"]
+    exp = experiment(preset, method)
+    exp.env = _rebuild_env_config(state["experiment"]["env"], preset, method)
+    cfg = json.loads(json.dumps(state["rsl_cfg"]))
+    shapes = state["obs_shapes"]
+    obs = TensorDict({k: torch.zeros(1, *v) for k, v in shapes.items()}, batch_size=[1])
+    actor_cfg = cfg["actor"]
+    actor_class = resolve_callable(actor_cfg.pop("class_name"))
+    actor = actor_class(obs, cfg["obs_groups"], "actor", state["num_actions"], **actor_cfg)
+    actor.load_state_dict(state["alg"]["actor_state_dict"])
+    actor.eval()
+    return LoadedPolicy(actor, exp, state)

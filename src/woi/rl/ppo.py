@@ -1,0 +1,64 @@
+"""PPO (rsl_rl's) plus the auxiliary supervised losses of the actor: the friction estimator's MSE to
+μ_contact (WoI) or the world-model reconstruction (DWL-style).
+
+rsl_rl's PPO has no hook for an extra loss. Because the auxiliary modules are detached from the action
+head, their parameters get no gradient from the PPO loss; training them with their own optimizer over
+the same rollout, before the PPO epochs, is the same as adding their loss to PPO's (each parameter sees
+only its own loss) and leaves PPO's update untouched.
+"""
+
+from __future__ import annotations
+
+import torch
+from rsl_rl.algorithms import PPO
+
+
+class AuxiliaryPPO(PPO):
+    def __init__(self, *args, aux_learning_rate: float = 1e-3, aux_epochs: int = 2,
+                 aux_mini_batches: int = 4, **kwargs):
+        super().__init__(*args, **kwargs)
+        params = self.actor.auxiliary_parameters() if hasattr(self.actor, "auxiliary_parameters") else []
+        self.aux_optimizer = torch.optim.Adam(params, lr=aux_learning_rate) if params else None
+        self.aux_epochs = aux_epochs
+        self.aux_mini_batches = aux_mini_batches
+
+    def update_auxiliary(self) -> dict[str, float]:
+        if self.aux_optimizer is None:
+            return {}
+        obs = self.storage.observations.flatten(0, 1)   # (T·N, ...)
+        total = obs.batch_size[0]
+        size = max(1, total // self.aux_mini_batches)
+        sums: dict[str, float] = {}
+        count = 0
+        for _ in range(self.aux_epochs):
+            order = torch.randperm(total, device=obs.device)
+            for start in range(0, total - size + 1, size):
+                batch = obs[order[start:start + size]]
+                loss, metrics = self.actor.auxiliary_loss(batch)
+                self.aux_optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.actor.auxiliary_parameters(), self.max_grad_norm)
+                self.aux_optimizer.step()
+                for k, v in metrics.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                count += 1
+        return {k: v / max(count, 1) for k, v in sums.items()}
+
+    def update(self) -> dict[str, float]:
+        aux = self.update_auxiliary()   # before PPO: its update clears the rollout storage
+        losses = super().update()
+        losses.update(aux)
+        return losses
+
+    def save(self) -> dict:
+        saved = super().save()
+        if self.aux_optimizer is not None:
+            saved["aux_optimizer_state_dict"] = self.aux_optimizer.state_dict()
+        return saved
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        result = super().load(loaded_dict, load_cfg, strict)
+        if self.aux_optimizer is not None and "aux_optimizer_state_dict" in loaded_dict:
+            if load_cfg is None or load_cfg.get("optimizer"):
+                self.aux_optimizer.load_state_dict(loaded_dict["aux_optimizer_state_dict"])
+        return result

@@ -1,0 +1,187 @@
+"""PPO training on rsl_rl, as a loop you can read top to bottom.
+
+rsl_rl provides the algorithm (PPO, its storage, models and distribution); this loop replaces its
+OnPolicyRunner for four things it lacks here: torch on one thread while MuJoCo's pool steps the
+physics and on all cores for the update (woi.utils.threads), checkpoints written atomically with
+the counters and RNG states needed to resume exactly, a tqdm bar with reward / episode length /
+estimator MSE / steps-per-second, and the run directory layout (config.json, git revision,
+TensorBoard events, checkpoints/).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import os
+import subprocess
+import time
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from woi.configs.presets import Experiment
+from woi.envs.locomotion import LocomotionEnv
+from woi.rl.checkpoint import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
+from woi.rl.ppo import AuxiliaryPPO
+from woi.utils.threads import all_cores, torch_threads
+
+
+def git_revision() -> str:
+    try:
+        root = Path(__file__).resolve().parents[3]
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True, timeout=5)
+        return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "") if rev.returncode == 0 else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def experiment_dict(exp: Experiment) -> dict:
+    return dataclasses.asdict(exp)
+
+
+class Trainer:
+    def __init__(self, exp: Experiment, run_dir: str | os.PathLike, resume: bool = False, quiet: bool = False):
+        exp.train.validate()
+        self.exp = exp
+        self.run_dir = Path(run_dir)
+        self.ckpt_dir = self.run_dir / "checkpoints"
+        self.quiet = quiet
+        torch.manual_seed(exp.train.seed)
+        exp.env.seed = exp.train.seed
+        self.env = LocomotionEnv(exp.env)
+        obs = self.env.get_observations()
+        self.rsl_cfg = exp.train.rsl_rl_dict(list(obs.keys()))
+        self.obs_shapes = {k: list(v.shape[1:]) for k, v in obs.items()}
+        self.alg: AuxiliaryPPO = AuxiliaryPPO.construct_algorithm(obs, self.env, json.loads(json.dumps(self.rsl_cfg)), "cpu")
+        self.iteration = 0
+        self.env_steps = 0
+        self.wall_seconds = 0.0
+        self.history: list[dict] = []     # one row per iteration: the training curve
+        if resume:
+            self._resume()
+        else:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            self.ckpt_dir.mkdir(exist_ok=True)
+            meta = {"experiment": experiment_dict(exp), "git": git_revision(), "obs_shapes": self.obs_shapes}
+            (self.run_dir / "config.json").write_text(json.dumps(meta, indent=2, default=str))
+        self.writer = None
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        return {
+            "version": CHECKPOINT_VERSION,
+            "alg": self.alg.save(),
+            "iteration": self.iteration,
+            "env_steps": self.env_steps,
+            "wall_seconds": self.wall_seconds,
+            "common_step_counter": self.env.common_step_counter,
+            "history": self.history,
+            "experiment": experiment_dict(self.exp),
+            "preset": self.exp.preset,
+            "method": self.exp.method,
+            "obs_shapes": self.obs_shapes,
+            "num_actions": self.env.num_actions,
+            "rsl_cfg": self.rsl_cfg,
+            "rng": {"torch": torch.get_rng_state(), "env": self.env.gen.get_state()},
+        }
+
+    def save(self, name: str | None = None) -> Path:
+        path = self.ckpt_dir / (name or f"model_{self.iteration:05d}.pt")
+        state = self.state_dict()
+        save_checkpoint(state, path)
+        save_checkpoint(state, self.ckpt_dir / "latest.pt")
+        (self.run_dir / "curve.json").write_text(json.dumps(self.history))
+        return path
+
+    def _resume(self) -> None:
+        state = load_checkpoint(self.ckpt_dir / "latest.pt", expect_preset=self.exp.preset,
+                                expect_method=self.exp.method)
+        self.alg.load(state["alg"], None, strict=True)
+        self.iteration = state["iteration"]
+        self.env_steps = state["env_steps"]
+        self.wall_seconds = state["wall_seconds"]
+        self.history = state["history"]
+        self.env.common_step_counter = state["common_step_counter"]
+        torch.set_rng_state(state["rng"]["torch"])
+        self.env.gen.set_state(state["rng"]["env"])
+
+    # ------------------------------------------------------------------ the loop
+    def learn(self, iterations: int, time_limit_s: float | None = None) -> list[dict]:
+        """Run `iterations` PPO iterations (or until `time_limit_s` of wall time); checkpoint every
+        save_interval and at the end."""
+        from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415 — slow import
+        tc, env, alg = self.exp.train, self.env, self.alg
+        if self.writer is None:
+            if tc.logger == "wandb":
+                import wandb  # noqa: PLC0415 — optional
+                wandb.init(project="woi", name=self.run_dir.name, config=experiment_dict(self.exp),
+                           sync_tensorboard=True, resume="allow")
+            self.writer = SummaryWriter(str(self.run_dir))
+        update_threads = tc.update_threads or all_cores()
+        alg.train_mode()
+        if self.iteration == 0:
+            # Spread the first episodes' ends over the episode length so resets don't come in waves.
+            env.episode_length_buf = torch.randint_like(env.episode_length_buf, high=env.max_episode_length)
+        obs = env.get_observations()
+        ep_reward = torch.zeros(env.num_envs)
+        ep_length = torch.zeros(env.num_envs)
+        finished_rewards: collections.deque = collections.deque(maxlen=200)
+        finished_lengths: collections.deque = collections.deque(maxlen=200)
+        start_it, end_it = self.iteration, self.iteration + iterations
+        t_start = time.time()
+        bar = tqdm(range(start_it, end_it), initial=0, total=iterations, disable=self.quiet,
+                   desc=f"train {self.exp.preset}/{self.exp.method}", unit="it", dynamic_ncols=True)
+        for it in bar:
+            t0 = time.time()
+            with torch.inference_mode(), torch_threads(1):
+                episode_logs: dict[str, list[float]] = collections.defaultdict(list)
+                for _ in range(tc.num_steps_per_env):
+                    actions = alg.act(obs)
+                    obs, rewards, dones, extras = env.step(actions)
+                    alg.process_env_step(obs, rewards, dones, extras)
+                    ep_reward += rewards
+                    ep_length += 1
+                    done_ids = dones.nonzero(as_tuple=False).flatten()
+                    if len(done_ids):
+                        finished_rewards.extend(ep_reward[done_ids].tolist())
+                        finished_lengths.extend(ep_length[done_ids].tolist())
+                        ep_reward[done_ids] = 0
+                        ep_length[done_ids] = 0
+                    for k, v in extras.get("log", {}).items():
+                        episode_logs[k].append(float(v))
+                alg.compute_returns(obs)
+            t1 = time.time()
+            with torch_threads(update_threads):
+                losses = alg.update()
+            t2 = time.time()
+
+            steps = tc.num_steps_per_env * env.num_envs
+            self.iteration = it + 1
+            self.env_steps += steps
+            self.wall_seconds += t2 - t0
+            row = {
+                "iteration": self.iteration, "env_steps": self.env_steps, "wall_seconds": round(self.wall_seconds, 2),
+                "mean_reward": sum(finished_rewards) / max(len(finished_rewards), 1),
+                "mean_episode_length": sum(finished_lengths) / max(len(finished_lengths), 1),
+                "steps_per_s": steps / (t2 - t0), "collect_s": t1 - t0, "update_s": t2 - t1,
+                "learning_rate": alg.learning_rate, "action_std": float(alg.get_policy().output_std.mean().detach()),
+                **{f"loss/{k}": v for k, v in losses.items()},
+                **{k: sum(v) / len(v) for k, v in episode_logs.items()},
+            }
+            self.history.append(row)
+            for k, v in row.items():
+                if k != "iteration":
+                    self.writer.add_scalar(k if "/" in k else f"Train/{k}", v, self.iteration)
+            bar.set_postfix(rew=f"{row['mean_reward']:.2f}", len=f"{row['mean_episode_length']:.0f}",
+                            est=f"{losses.get('estimator_mse', float('nan')):.4f}",
+                            sps=f"{row['steps_per_s']:.0f}")
+            if self.iteration % tc.save_interval == 0:
+                self.save()
+            if time_limit_s is not None and time.time() - t_start > time_limit_s:
+                break
+        self.save()
+        self.writer.flush()
+        return self.history
