@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import struct
 import subprocess
 import sys
 import threading
@@ -89,6 +90,9 @@ def fake_robot_main(domain: int, cmd_topic: str, state_topic: str, q0: list[floa
                 msg.mode_machine = MODE_MACHINE
                 msg.imu_state.quaternion = [1.0, 0.0, 0.0, 0.0]
                 msg.imu_state.gyroscope = [0.01, -0.02, 0.03]
+                # Gamepad: A (bit 8) and select (bit 3) held, left stick half forward.
+                msg.wireless_remote = list(struct.pack("<2BH5f16x", 0, 0, (1 << 8) | (1 << 3),
+                                                       0.0, 0.2, 0.0, 0.0, 0.5))
                 for i in range(N_JOINTS):
                     msg.motor_state[i].q = 50.0 if bad else float(q[i])
                     msg.motor_state[i].dq = float(dq[i])
@@ -221,6 +225,25 @@ def test_start_sequence_phases_on_a_fake_clock():
     assert seq.done
 
 
+def test_wireless_remote_parsing_and_gamepad_command():
+    from woi.deploy.unitree_bridge import GamepadCommand, parse_wireless_remote
+    # Bits: R1 (0), start (2), down (14); sticks lx 0.3, rx −1.0, ry 0.1, ly 0.8.
+    raw = struct.pack("<2BH5f16x", 0xFE, 0xEF, 1 | 4 | (1 << 14), 0.3, -1.0, 0.1, 0.0, 0.8)
+    r = parse_wireless_remote(list(raw))
+    assert r.buttons == {"R1", "start", "down"}
+    assert r.pressed("start") and not r.pressed("A")
+    assert (r.lx, r.rx, r.ly) == (pytest.approx(0.3), -1.0, pytest.approx(0.8))
+    with pytest.raises(KeyError, match="Z"):
+        r.pressed("Z")
+    with pytest.raises(ValueError, match="40 bytes"):
+        parse_wireless_remote(raw[:20])
+    cmd = GamepadCommand(max_vx=1.0, max_vy=0.5, max_wz=1.0, deadzone=0.1)(r)
+    # vx from ly, vy = −lx, ωz = −rx, each past the dead zone rescaled to [0, 1].
+    np.testing.assert_allclose(cmd, [(0.8 - 0.1) / 0.9, -0.5 * (0.3 - 0.1) / 0.9, 1.0], rtol=1e-6)
+    idle = parse_wireless_remote(struct.pack("<2BH5f16x", 0, 0, 0, 0.04, -0.049, 0, 0, 0.02))
+    np.testing.assert_array_equal(GamepadCommand()(idle), [0.0, 0.0, 0.0])
+
+
 @requires_sdk
 def test_conversions_roundtrip_with_valid_crc():
     from woi.deploy.robot_config import JointCommand, RobotState
@@ -272,6 +295,9 @@ def test_bridge_end_to_end_over_loopback_dds():
             np.testing.assert_allclose(state.tau_est, 0.1 * np.arange(N_JOINTS), atol=1e-5)
             np.testing.assert_allclose(state.gyro, [0.01, -0.02, 0.03], atol=1e-6)
             assert state.mode_machine == MODE_MACHINE
+            remote = bridge.latest_remote()
+            assert remote.buttons == {"A", "select"}
+            assert (remote.ly, remote.rx, remote.lx) == (0.5, pytest.approx(0.2), 0.0)
             tick0 = state.tick
             assert poll_until(lambda: bridge.latest().tick > tick0, 2.0)
 

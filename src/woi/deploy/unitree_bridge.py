@@ -25,7 +25,10 @@ The pieces:
   for longer than `loop_timeout`, the thread itself publishes damping commands and latches, so a
   hung Python loop cannot leave the robot holding its last stiff target;
 - `StartSequence`: zero torque → ramp from the measured pose to the default pose → hold, as a
-  step function on the caller's clock (unitree_rl_gym: 2 s ramp).
+  step function on the caller's clock (unitree_rl_gym: 2 s ramp);
+- `RemoteState` / `parse_wireless_remote`: the G1's own gamepad, whose 40 raw bytes ride in every
+  LowState_ (`wireless_remote`), as buttons and sticks, and `GamepadCommand` mapping the sticks to a
+  (vx, vy, ωz) velocity command — a command source that needs no extra hardware.
 
 unitree_sdk2py is imported lazily, so this module (and `StartSequence`) loads without it; install
 it with `scripts/install_unitree_sdk.sh` (it needs cyclonedds 0.10.2 built against the CycloneDDS C
@@ -34,6 +37,7 @@ library). Loopback works for tests: `BridgeConfig(domain_id=1, interface="lo")`.
 
 from __future__ import annotations
 
+import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -152,6 +156,58 @@ def lowcmd_to_command(msg, num_joints: int) -> JointCommand:
     return JointCommand(q=np.array([x.q for x in m], float), dq=np.array([x.dq for x in m], float),
                         kp=np.array([x.kp for x in m], float), kd=np.array([x.kd for x in m], float),
                         tau=np.array([x.tau for x in m], float))
+
+
+# --------------------------------------------------------------------------------- the gamepad
+# Unitree's xRockerBtnDataStruct (support.unitree.com, G1 developer, "Remote Control Data"):
+# uint8 head[2]; uint16 buttons (bit 0 = R1 … bit 15 = left); float lx, rx, ry, L2, ly; uint8 idle[16].
+REMOTE_BUTTONS = ("R1", "L1", "start", "select", "R2", "L2", "F1", "F2",
+                  "A", "B", "X", "Y", "up", "right", "down", "left")
+_REMOTE_FORMAT = "<2xH5f16x"
+
+
+@dataclass(frozen=True)
+class RemoteState:
+    buttons: frozenset[str]    # names of the pressed buttons
+    lx: float                  # sticks in [-1, 1]; x right, y up
+    ly: float
+    rx: float
+    ry: float
+
+    def pressed(self, name: str) -> bool:
+        if name not in REMOTE_BUTTONS:
+            raise KeyError(f"unknown remote button {name!r}; the G1 remote has {REMOTE_BUTTONS}")
+        return name in self.buttons
+
+
+def parse_wireless_remote(raw) -> RemoteState:
+    """The 40 `wireless_remote` bytes of a LowState_ → RemoteState."""
+    data = bytes(bytearray(raw))
+    if len(data) != struct.calcsize(_REMOTE_FORMAT):
+        raise ValueError(f"wireless_remote must be 40 bytes, got {len(data)}")
+    keys, lx, rx, ry, _l2, ly = struct.unpack(_REMOTE_FORMAT, data)
+    pressed = frozenset(name for bit, name in enumerate(REMOTE_BUTTONS) if keys >> bit & 1)
+    return RemoteState(pressed, lx, ly, rx, ry)
+
+
+@dataclass(frozen=True)
+class GamepadCommand:
+    """Sticks → velocity command, as unitree_rl_gym's G1 deploy maps them (vx = ly, vy = −lx,
+    ωz = −rx), scaled to the limits below after a dead zone."""
+
+    max_vx: float = 1.0        # m/s (the paper's test command is 1.0 m/s forward)
+    max_vy: float = 0.5        # m/s
+    max_wz: float = 1.0        # rad/s
+    deadzone: float = 0.05     # stick magnitude ignored (the sticks rest a little off centre)
+
+    def __call__(self, remote: RemoteState) -> np.ndarray:
+        def shape(v: float) -> float:
+            v = float(np.clip(v, -1.0, 1.0))
+            if abs(v) <= self.deadzone:
+                return 0.0
+            return float(np.sign(v) * (abs(v) - self.deadzone) / (1.0 - self.deadzone))
+        return np.array([self.max_vx * shape(remote.ly), -self.max_vy * shape(remote.lx),
+                         -self.max_wz * shape(remote.rx)])
 
 
 # ----------------------------------------------------------------------------------- the bridge
@@ -295,6 +351,12 @@ class G1Bridge:
         with self._lock:
             self._cached = (seq, state)
         return state
+
+    def latest_remote(self) -> RemoteState | None:
+        """The G1 gamepad as carried by the newest state, or None before any state."""
+        with self._lock:
+            msg = self._msg
+        return None if msg is None else parse_wireless_remote(msg.wireless_remote)
 
     def wait_for_state(self, timeout: float = 2.0, poll: float = 0.01,
                        sleep: Callable[[float], None] = time.sleep) -> RobotState:
