@@ -8,7 +8,7 @@ Groups (rsl_rl observation groups, a TensorDict):
   policy     o_t proprioception (c, ω, g, q, q̇, a_{t-1}, τ, φ)                      (N, 11 + 4J)
   history    H_t past-state-picture: channels (q, q̇, τ) × joints (height) × time     (N, 3, J, L)
   mu_pred    μ_pred from the friction predictor                                     (N, 1)
-  estimator  o_est window for the LSTM estimator: (ω, g, q, q̇, a_{t-1}, τ_dof, τ, φ)  (N, L_est, 11 + 5J)
+  estimator  o_est window for the LSTM estimator: (ω, g, q, q̇, a_{t-1}, τ_dof, τ, φ)  (N, L_est, 8 + 5J)
   critic     o_t + μ_pred + privileged
   privileged (v, feet velocities, contact forces, feet heights, μ_contact)             (N, 18)
   mu_contact the estimator's target                                                  (N, 1)
