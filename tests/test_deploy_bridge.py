@@ -357,6 +357,12 @@ def test_bridge_end_to_end_over_loopback_dds():
             assert poll_until(lambda: (bridge.send(safety.filter(hold)),
                                        is_damping(fake.report()["last"]))[1], 3.0, period=0.02)
             assert not bridge.loop_watchdog_tripped   # this damping came from the safety layer
+
+            # 6. Closing the bridge leaves the robot damping, not holding the last stiff target
+            # (sent here bypassing the layer, as a stand-in for a loop that ends mid-walk).
+            assert poll_until(lambda: bridge.send(hold)
+                              and not is_damping(fake.report()["last"]), 3.0, period=0.02)
+        assert poll_until(lambda: is_damping(fake.report()["last"]), 3.0, period=0.05)
     finally:
         fake.close()
 

@@ -306,10 +306,14 @@ class G1Bridge:
         return self
 
     def close(self) -> None:
+        """Stop the watchdog, send one last damping command (if anything was sent: the robot keeps
+        executing the last LowCmd_ it got), close the channels."""
         self._stop.set()
         if self._watchdog is not None:
             self._watchdog.join(timeout=1.0)
             self._watchdog = None
+        if self._pub is not None and self._mode_machine is not None and self.stats.commands > 0:
+            self._write(JointCommand.damping(self.robot.num_joints, self.config.damping_kd))
         if self._sub is not None:
             self._sub.Close()
             self._sub = None
