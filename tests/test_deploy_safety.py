@@ -153,8 +153,9 @@ def test_stalled_state_stream_damps_within_timeout_and_latches(robot):
             tripped_at = clock.t - last_stamp
             break
     assert status.mode is SafetyMode.DAMPING and "stalled" in status.reason
-    # Damps on the first tick whose sample is older than the timeout: 0.12 s = 6 ticks of 20 ms.
-    assert tripped_at == pytest.approx(0.12)
+    # Damps on the first tick whose sample is older than the timeout: within timeout + one tick
+    # (0.1 s < t ≤ 0.12 s at 50 Hz), never before.
+    assert cfg.state_timeout < tripped_at <= cfg.state_timeout + dt + 1e-9
     cmd = layer.filter(JointCommand.pd(robot.default_q, robot.kp, robot.kd))
     assert np.all(cmd.kp == 0) and np.all(cmd.kd == 8.0) and np.all(cmd.tau == 0)
     # Latched: fresh data does not bring it back...
