@@ -1,0 +1,65 @@
+"""`woi eval`: the paper's scenario suite on one or more checkpoints → tables (Markdown, CSV, JSON)
+and plots (Figs. 3–5 style) in an output folder."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from woi.eval.config import EvalConfig
+from woi.eval.paper_numbers import canonical_method
+
+
+def _eval(args: argparse.Namespace) -> int:
+    cfg = EvalConfig.from_args(args)          # bad scenarios / μ fail here, before any simulation
+    from woi.rl.policy import load_policy     # noqa: PLC0415 — heavy imports after argument checks
+    policies = [load_policy(c, expect_preset=args.preset) for c in args.checkpoints]
+    from woi.eval import plots, tables        # noqa: PLC0415
+    from woi.eval.runner import evaluate_policy  # noqa: PLC0415
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(cfg.describe())
+    speeds, traces = {}, {}
+    for policy, path in zip(policies, args.checkpoints):
+        method = policy.exp.method
+        key = canonical_method(method) or method
+        runs = evaluate_policy(policy, cfg, num_envs=args.num_envs)
+        results = {key: {name: run.metrics.summarize(name) for name, run in runs.items()}}
+        meta = {"checkpoint": str(path), "preset": policy.exp.preset, "method": method,
+                "env_steps": policy.checkpoint.get("env_steps"), "iteration": policy.checkpoint.get("iteration"),
+                "eval": cfg.to_dict()}
+        tables.save_results(out / f"results_{key}.json", results, meta)
+        for name, run in runs.items():
+            speeds.setdefault(name, {})[key] = run.foot_speed
+        traces[key] = runs
+        for name, r in results[key].items():
+            print(f"{key:>14} {name:>10}: surv {r.E_surv:5.1f}  succ {r.E_succ:5.1f}  stuck {r.E_stuck:5.1f}  "
+                  f"slip {r.E_slip:5.2f}  T_trial {r.T_trial:5.2f} s  (N={r.N})")
+    all_results = tables.load_results(*sorted(out.glob("results_*.json")))
+    paths = tables.write_table2(out, all_results, cfg.thresholds)
+    if any(m in all_results for m in ("wo_vlm", "wo_estimator", "wo_both", "woi_1dcnn", "woi_lstm")):
+        paths.update({f"table3_{k}": v for k, v in tables.write_table3(out, all_results, cfg.thresholds).items()})
+    plots.plot_outcome_bars(all_results, out / "outcomes.png")
+    plots.plot_contact_foot_speed(speeds, out / "contact_foot_speed.png", v_slip=cfg.thresholds.slip_speed_mps)
+    for key, runs in traces.items():
+        name = next((n for n in runs if "->" in n), next(iter(runs)))
+        t = runs[name].trace
+        if not all(v != v for v in t["mu_est"]):   # the method has an estimator
+            plots.plot_friction_estimate(out / f"friction_estimate_{key}_{name.replace('->', '_to_')}.png",
+                                         t["mu_contact"], t["mu_est"], t["mu_pred"], dt=cfg.thresholds.dt,
+                                         title=f"{key}: friction over one episode of {name}")
+    print(json.dumps({k: str(v) for k, v in paths.items()}, indent=1))
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("eval", help="the paper's scenario suite → Table 2/3-style tables and plots")
+    p.add_argument("checkpoints", nargs="+", help="checkpoint files (or run directories)")
+    p.add_argument("--out", default="results", help="output folder (results_*.json there are merged)")
+    p.add_argument("--num-envs", type=int, default=100, help="episodes simulated in parallel")
+    p.add_argument("--preset", choices=("cpu", "paper"), default=None,
+                   help="refuse checkpoints of another preset")
+    EvalConfig.add_arguments(p)
+    p.set_defaults(func=_eval)

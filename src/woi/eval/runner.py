@@ -1,0 +1,120 @@
+"""The batched evaluation runner: a policy checkpoint × the scenario suite → ScenarioResults.
+
+Protocol (paper §4): command (1.0, 0, 0), 1000 control steps at 50 Hz, target 5 m, the robot starting
+at x = 0 on μ = 1.0 for transitions (the change lies 0.5 m ahead). No domain randomisation of the
+robot (mass, motors, pushes); what varies between episodes is the reset (joint angles ±0.05 rad,
+base velocity ±0.1 m/s), sensor noise and the predictor's noise — without that the 1000 episodes of
+a scenario would be one episode repeated (facts/cpu-training-probe.md: a deterministic start makes
+success 0 or 1).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from woi.envs.config import CommandConfig, DomainRandConfig, EnvConfig
+from woi.envs.friction import field_from_segments
+from woi.envs.geometry import quat_rotate_inverse
+from woi.envs.locomotion import LocomotionEnv
+from woi.envs.observations import GRAVITY
+from woi.eval.config import EvalConfig
+from woi.eval.metrics import EpisodeMetrics, EpisodeRecorder, contact_foot_speed, episode_metrics
+from woi.eval.metrics import tilt_from_projected_gravity
+from woi.eval.scenarios import Scenario
+from woi.rl.policy import LoadedPolicy
+
+EVAL_DOMAIN_RAND = DomainRandConfig(added_base_mass=(0.0, 0.0), base_com_shift=0.0, motor_strength=(1.0, 1.0),
+                                    push_interval_s=1e9, push_max_vel=0.0, init_joint_noise=0.05,
+                                    init_base_vel=0.1, enabled=True)
+
+
+def eval_env_config(train_env: EnvConfig, cfg: EvalConfig, num_envs: int) -> EnvConfig:
+    """The training env config turned into the evaluation protocol."""
+    env = copy.deepcopy(train_env)
+    vx, vy, wz = cfg.command
+    env.num_envs = num_envs
+    env.commands = CommandConfig(lin_vel_x=(vx, vx), lin_vel_y=(vy, vy), ang_vel_z=(wz, wz), heading=(0.0, 0.0),
+                                 heading_control=False, resample_time_s=1e9, standing_fraction=0.0,
+                                 small_command_zero=0.0)
+    env.domain_rand = EVAL_DOMAIN_RAND
+    env.terminations = replace(env.terminations, episode_length_s=cfg.thresholds.episode_steps * cfg.thresholds.dt)
+    env.friction = replace(env.friction, curriculum_steps=0)
+    env.start_x = (0.0, 0.0)
+    env.seed = cfg.seed
+    return env
+
+
+@dataclass
+class ScenarioRun:
+    metrics: EpisodeMetrics
+    foot_speed: np.ndarray              # (N, T) tangential speed of the contact foot (NaN: none)
+    trace: dict[str, np.ndarray]        # one episode's μ_contact / μ_est / μ_pred over time
+
+
+def _check_preset(policy: LoadedPolicy, cfg: EvalConfig) -> None:
+    dt = policy.exp.env.scene.control_dt
+    if abs(dt - cfg.thresholds.dt) > 1e-9:
+        raise ValueError(f"the policy runs at dt {dt} s but the evaluation expects {cfg.thresholds.dt} s")
+
+
+def run_scenario(env: LocomotionEnv, policy: LoadedPolicy, scenario: Scenario, episodes: int,
+                 cfg: EvalConfig, progress: tqdm | None = None) -> ScenarioRun:
+    segments = scenario.friction_segments()
+    tiles = env.cfg.scene.tiles
+    parts, speeds, trace = [], [], {}
+    done_episodes = 0
+    while done_episodes < episodes:
+        n = min(env.num_envs, episodes - done_episodes)
+
+        def sampler(k, start_x, gen, step, _segments=segments):
+            return torch.stack([field_from_segments(_segments, tiles, float(x)) for x in start_x])
+
+        env.set_field_sampler(sampler, start_x=(0.0, 0.0))
+        obs = env.reset_all()
+        recorder = EpisodeRecorder(cfg.thresholds, start_pos=env.start_pos[:n])
+        alive = torch.ones(env.num_envs, dtype=torch.bool)
+        mu_trace = {"mu_contact": [], "mu_est": [], "mu_pred": []}
+        for _ in range(cfg.thresholds.episode_steps):
+            actions = policy.act(obs)
+            mu_est = policy.estimate_friction(obs)
+            obs, _, dones, _ = env.step(actions)
+            s = env.step_state
+            gravity = quat_rotate_inverse(s.base_quat, GRAVITY.expand(len(s.base_quat), 3))
+            recorder.record(base_pos=s.base_pos[:n], fell=env.step_terminated[:n], foot_vel=s.foot_vel[:n],
+                            foot_force_z=s.foot_force[:n, :, 2],
+                            base_tilt=tilt_from_projected_gravity(gravity[:n].numpy()), alive=alive[:n])
+            mu_trace["mu_contact"].append(float(env.mu_contact[0]))
+            mu_trace["mu_pred"].append(float(env.oracle.value[0]))
+            mu_trace["mu_est"].append(float(mu_est[0, 0]) if mu_est is not None else float("nan"))
+            alive &= ~dones
+            if progress is not None:
+                progress.update(n / cfg.thresholds.episode_steps)
+        batch = recorder.batch()
+        parts.append(episode_metrics(batch, cfg.thresholds))
+        speeds.append(contact_foot_speed(batch, cfg.thresholds))
+        if not trace:
+            trace = {k: np.array(v) for k, v in mu_trace.items()}
+        done_episodes += n
+    env.set_field_sampler(None)
+    return ScenarioRun(EpisodeMetrics.concat(parts), np.concatenate(speeds), trace)
+
+
+def evaluate_policy(policy: LoadedPolicy, cfg: EvalConfig, num_envs: int = 100,
+                    show_progress: bool = True) -> dict[str, ScenarioRun]:
+    """Every scenario of `cfg` on `cfg.episodes` episodes; returns runs by scenario name."""
+    _check_preset(policy, cfg)
+    scenarios = cfg.resolved_scenarios()
+    env = LocomotionEnv(eval_env_config(policy.exp.env, cfg, min(num_envs, cfg.episodes)))
+    runs: dict[str, ScenarioRun] = {}
+    with tqdm(total=cfg.episodes * len(scenarios), unit="ep", disable=not show_progress,
+              desc=f"eval {policy.exp.method}") as bar:
+        for sc in scenarios:
+            bar.set_postfix(scenario=sc.name)
+            runs[sc.name] = run_scenario(env, policy, sc, cfg.episodes, cfg, bar)
+    env.close()
+    return runs
