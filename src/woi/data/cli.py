@@ -79,9 +79,8 @@ def _synth(args) -> int:
     from woi.data.synthetic import SynthConfig, generate
 
     cfg = SynthConfig(image_size=args.size, per_surface=args.per_surface, views_per_scene=args.views_per_scene,
-                      seed=args.seed)
-    m = generate(args.out, cfg, split=SplitConfig(*args.fractions, seed=args.seed),
-                 use_project_scene=args.g1_scene)
+                      seed=args.seed, scene=args.scene)
+    m = generate(args.out, cfg, split=SplitConfig(*args.fractions, seed=args.seed))
     print(f"wrote {len(m)} images and {Path(args.out) / 'manifest.jsonl'}")
     return 0
 
@@ -133,7 +132,8 @@ def register(subparsers) -> None:
     y.add_argument("--per-surface", type=int, default=200)
     y.add_argument("--views-per-scene", type=int, default=4)
     y.add_argument("--size", type=int, default=96)
-    y.add_argument("--g1-scene", action="store_true", help="render through woi.assets.scene's G1 tiles")
+    y.add_argument("--scene", choices=("g1", "own"), default="g1",
+                   help="g1: the G1 friction scene's head_camera (woi.assets.scene); own: plain tiles")
     _fractions(y)
     y.set_defaults(func=_synth)
 

@@ -1,15 +1,17 @@
-"""Synthetic egocentric terrain images rendered in MuJoCo from a G1-head-like camera.
+"""Synthetic egocentric terrain images rendered in MuJoCo from the G1's head camera.
 
 The scene is a row of friction tiles along +x (geoms `tile_000`, `tile_001`, ...; each tile's
-friction is its surface's μ), each textured with a procedural texture of its surface
-(woi.data.textures). Images are grouped into *scenes*: one scene is one surface with one texture
+friction is its surface's μ), textured with a procedural texture of its surface
+(woi.data.textures). By default it is the project's own G1 scene (woi.assets.scene, the floor the
+policy walks on) seen through the robot's `head_camera`; `scene="own"` is a robot-free fallback
+with a free camera at the same height and pitch. Images are grouped into *scenes*: one scene is one surface with one texture
 seed and one lighting seed, seen from several camera poses. Scenes are the `source_id` of the
 manifest, so a split by source holds out whole texture + lighting seeds, never single frames.
 
 Camera: the G1's head is ~1.2 m high; the camera is pitched down so its gaze meets the ground
-0.7–1.5 m ahead (pitch = atan(h / d), which falls in the 30–60° band), with some yaw. Tiles are
-long enough (default 6 m) that the whole view lies on the tile being labeled; the label is the
-tile under the gaze point.
+0.7–1.5 m ahead (pitch = atan(h / d), which falls in the 30–60° band), with some yaw. The whole
+view lies on tiles of the labeled surface (G1 scene: every tile is painted with it; own scene: a
+20 m tile per surface), and generation checks that the gaze point is on the floor.
 
 Texture edits do not recompile the model: one texture slot per tile is allocated at build time
 and its `tex_data` is rewritten and re-uploaded per scene, which keeps rendering fast.
@@ -18,7 +20,7 @@ and its `tex_data` is rewritten and re-uploaded per scene, which keeps rendering
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -36,15 +38,17 @@ from woi.data.textures import TextureConfig, make_texture, material_for
 class SynthConfig:
     image_size: int = 96  # square images, the CNN's input size
     per_surface: int = 200  # images per surface
-    views_per_scene: int = 5  # camera poses per (texture seed, lighting seed)
+    views_per_scene: int = 4  # camera poses per (texture seed, lighting seed)
     seed: int = 0
-    tile_length: float = 6.0  # m along +x
-    tile_width: float = 6.0  # m along y
+    scene: str = "g1"  # "g1": woi.assets.scene's G1 on friction tiles, head_camera; "own": tiles only
+    tile_length: float = 20.0  # m along +x, own scene (one tile per surface, longer than the view)
+    g1_tile_length: float = 2.0  # m, tile length of the G1 scene when rendering (see g1_scene_spec)
+    tile_width: float = 20.0  # m along y, own scene
     cam_height: tuple[float, float] = (1.15, 1.25)  # m, G1 head height
     lookahead: tuple[float, float] = (0.7, 1.5)  # m from the camera's foot to the gaze point
     pitch_limits_deg: tuple[float, float] = (30.0, 60.0)  # pitch = atan(h/d) is clipped to this
     yaw_deg: float = 25.0  # ± yaw around the walking direction
-    fovy_deg: float = 45.0
+    fovy_deg: float = 70.0  # the G1 scene's head_camera fovy (own scene uses it too)
     texture_size: int = 256
     texrepeat_per_m: tuple[float, float] = (0.6, 1.4)  # texture copies per metre (scale variation)
     light_elevation_deg: tuple[float, float] = (35.0, 90.0)
@@ -62,76 +66,111 @@ class SynthConfig:
             )
         if not 0 < self.lookahead[0] <= self.lookahead[1]:
             raise ValueError(f"lookahead={self.lookahead} must be 0 < low <= high")
+        if self.scene not in ("g1", "own"):
+            raise ValueError(f"scene={self.scene!r} must be 'g1' or 'own'")
 
 
-# ---- scene -----------------------------------------------------------------------------------
+# ---- surface looks (usable on any spec with tile geoms, e.g. the sim2sim scene) ----------------
+
+
+class SurfaceLooks:
+    """One texture + material per surface, added to a spec before compiling; after compiling,
+    `paint` rewrites a surface's texture for a seed and `assign` puts surfaces on tile geoms.
+    The sim2sim / play loop can use this on the G1 scene so its head camera sees textured tiles."""
+
+    def __init__(self, spec: mujoco.MjSpec, texture_size: int = 256, surfaces: tuple[str, ...] = SURFACE_NAMES):
+        self.surfaces = tuple(canonical_name(s) for s in surfaces)
+        self.texture_size = texture_size
+        if not any(t.name == "woi_sky" for t in spec.textures):
+            spec.add_texture(
+                name="woi_sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+                rgb1=[0.6, 0.7, 0.85], rgb2=[0.15, 0.2, 0.3], width=64, height=64,
+            )
+        for name in self.surfaces:
+            # A checker of the right size reserves the texture memory; its pixels are replaced later.
+            spec.add_texture(
+                name=f"surf_tex_{name}", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=texture_size, height=texture_size,
+                rgb1=[0.5, 0.5, 0.5], rgb2=[0.4, 0.4, 0.4],
+            )
+            mat = spec.add_material(name=f"surf_mat_{name}", texuniform=True, texrepeat=[1.0, 1.0])
+            mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"surf_tex_{name}"
+        self.model: mujoco.MjModel | None = None
+
+    def bind(self, model: mujoco.MjModel) -> "SurfaceLooks":
+        self.model = model
+        obj = mujoco.mjtObj
+        self.tex_id = {n: mujoco.mj_name2id(model, obj.mjOBJ_TEXTURE, f"surf_tex_{n}") for n in self.surfaces}
+        self.mat_id = {n: mujoco.mj_name2id(model, obj.mjOBJ_MATERIAL, f"surf_mat_{n}") for n in self.surfaces}
+        return self
+
+    def paint(self, surface: str, tex_seed: int, renderer: Renderer | None = None,
+              texrepeat_per_m: tuple[float, float] = (0.6, 1.4), tile_length: float | None = None) -> dict:
+        """Procedural texture + material look of `surface` for `tex_seed` (re-uploaded if a renderer
+        is given). With `tile_length`, the repeat is rounded to whole copies per tile so the texture
+        continues across tile edges. Returns the look parameters for the manifest."""
+        m, name = self.model, canonical_name(surface)
+        tid, mid = self.tex_id[name], self.mat_id[name]
+        img = make_texture(name, tex_seed, TextureConfig(size=self.texture_size))
+        adr = m.tex_adr[tid]
+        m.tex_data[adr:adr + img.size] = img.reshape(-1)
+        if renderer is not None:
+            renderer.upload_texture(tid)
+        look = material_for(name, tex_seed)
+        rep = float(np.random.default_rng([tex_seed, 11]).uniform(*texrepeat_per_m))
+        if tile_length:
+            rep = max(1, round(rep * tile_length)) / tile_length
+        m.mat_texrepeat[mid] = [rep, rep]
+        m.mat_specular[mid] = look.specular
+        m.mat_shininess[mid] = look.shininess
+        m.mat_reflectance[mid] = look.reflectance
+        return {"texrepeat": rep, **asdict(look)}
+
+    def assign(self, geom_ids, surfaces) -> None:
+        """Put each surface's material and μ on the matching tile geom."""
+        for gid, s in zip(geom_ids, surfaces):
+            name = canonical_name(s)
+            self.model.geom_matid[gid] = self.mat_id[name]
+            self.model.geom_rgba[gid] = [1.0, 1.0, 1.0, 1.0]
+            self.model.geom_friction[gid][0] = get_surface(name).mu
+
+
+def _add_sun(spec: mujoco.MjSpec) -> None:
+    spec.worldbody.add_light(
+        name="woi_sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, dir=[0.3, 0.2, -1.0],
+        diffuse=[0.7, 0.7, 0.7], specular=[0.3, 0.3, 0.3], castshadow=False,
+    )
 
 
 def own_tile_spec(surfaces: tuple[str, ...], cfg: SynthConfig) -> mujoco.MjSpec:
-    """A small MjSpec: a row of textured friction tiles, one per surface, plus sky and a sun.
+    """A small MjSpec: a row of friction tiles along +x, one per surface, a sky and a sun.
 
-    Used when the project's G1 scene (woi.assets.scene) is unavailable; the robot body is not
-    needed in view, only the floor the head camera sees.
+    The fallback when the project's G1 scene is not wanted: the robot body is not needed in view,
+    only the floor the head camera sees.
     """
     spec = mujoco.MjSpec()
     spec.modelname = "woi_synth_tiles"
     spec.visual.global_.fovy = cfg.fovy_deg
-    spec.visual.global_.offwidth = max(640, cfg.image_size)
-    spec.visual.global_.offheight = max(480, cfg.image_size)
-    spec.add_texture(
-        name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-        rgb1=[0.6, 0.7, 0.85], rgb2=[0.15, 0.2, 0.3], width=64, height=64,
-    )
-    for k, name in enumerate(surfaces):
-        _add_tile_look(spec, k, cfg)
-        geom = spec.worldbody.add_geom(
+    for k in range(len(surfaces)):
+        spec.worldbody.add_geom(
             name=f"tile_{k:03d}", type=mujoco.mjtGeom.mjGEOM_BOX,
             size=[cfg.tile_length / 2, cfg.tile_width / 2, 0.01],
             pos=[(k + 0.5) * cfg.tile_length, 0.0, -0.01],
         )
-        geom.material = f"tile_mat_{k:03d}"
-        geom.friction = [get_surface(name).mu, 0.005, 0.0001]
-    spec.worldbody.add_light(
-        name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, dir=[0.3, 0.2, -1.0],
-        diffuse=[0.7, 0.7, 0.7], specular=[0.3, 0.3, 0.3], castshadow=False,
-    )
     return spec
 
 
-def _add_tile_look(spec: mujoco.MjSpec, k: int, cfg: SynthConfig) -> None:
-    # A checker of the right size reserves the texture memory; its pixels are replaced per scene.
-    spec.add_texture(
-        name=f"tile_tex_{k:03d}", type=mujoco.mjtTexture.mjTEXTURE_2D,
-        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=cfg.texture_size, height=cfg.texture_size,
-        rgb1=[0.5, 0.5, 0.5], rgb2=[0.4, 0.4, 0.4],
-    )
-    mat = spec.add_material(name=f"tile_mat_{k:03d}", texuniform=True, texrepeat=[1.0, 1.0])
-    mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"tile_tex_{k:03d}"
+def g1_scene_spec(tile_length: float = 2.0) -> mujoco.MjSpec:
+    """woi.assets.scene's G1 on friction tiles (collision geoms only; the robot is hidden later).
 
+    MuJoCo restarts a box's texture coordinates on every face, so a texture shows a seam at every
+    tile edge; tiles of `tile_length` (default 2 m instead of the policy's 0.5 m) with a whole
+    number of texture copies per tile keep the texture's real-world scale (≈ 1 m per copy)."""
+    from woi.assets import scene as g1_scene
 
-def texture_g1_tiles(spec: mujoco.MjSpec, surfaces: tuple[str, ...], cfg: SynthConfig) -> mujoco.MjSpec:
-    """Give the tiles of an existing scene spec (geoms `tile_###`) our per-surface materials."""
-    tiles = sorted((g for g in spec.geoms if g.name.startswith("tile_")), key=lambda g: g.name)
-    if len(tiles) < len(surfaces):
-        raise ValueError(f"scene has {len(tiles)} tile geoms, need {len(surfaces)} (one per surface)")
-    for k, (geom, name) in enumerate(zip(tiles, surfaces)):
-        _add_tile_look(spec, k, cfg)
-        geom.material = f"tile_mat_{k:03d}"
-        geom.friction = [get_surface(name).mu, 0.005, 0.0001]
-    spec.visual.global_.offwidth = max(spec.visual.global_.offwidth, cfg.image_size)
-    spec.visual.global_.offheight = max(spec.visual.global_.offheight, cfg.image_size)
-    return spec
-
-
-@dataclass
-class TileInfo:
-    geom_id: int
-    mat_id: int
-    tex_id: int
-    x0: float
-    x1: float
-    y_half: float
-    surface: str
+    base = g1_scene.PAPER_SCENE
+    tiles = replace(base.tiles, length=tile_length, count=max(8, int(math.ceil(32.0 / tile_length))))
+    return g1_scene.build_spec(g1_scene.with_overrides(base, tiles=tiles), visual=False)
 
 
 @dataclass
@@ -148,53 +187,82 @@ class CameraPose:
         return self.x + self.lookahead * math.cos(yaw), self.y + self.lookahead * math.sin(yaw)
 
 
-class TerrainRenderer:
-    """Renders labeled egocentric views of textured friction tiles."""
+@dataclass
+class TileInfo:
+    geom_id: int
+    x0: float
+    x1: float
+    y_half: float
 
-    def __init__(self, cfg: SynthConfig = SynthConfig(), spec: mujoco.MjSpec | None = None,
-                 surfaces: tuple[str, ...] = SURFACE_NAMES):
+
+def _camera_quat(pitch_deg: float) -> np.ndarray:
+    """Orientation (in the torso frame) of a camera looking forward (+x) and `pitch` below it:
+    image x-axis = -y, image up-axis = (sin p, 0, cos p); MuJoCo cameras look along -z."""
+    p = math.radians(pitch_deg)
+    x = np.array([0.0, -1.0, 0.0])
+    y = np.array([math.sin(p), 0.0, math.cos(p)])
+    mat = np.stack([x, y, np.cross(x, y)], axis=1)
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, mat.reshape(-1))
+    return q
+
+
+class TerrainRenderer:
+    """Renders labeled egocentric views of textured friction tiles.
+
+    scene="g1": the project's G1 scene; each scene paints *every* tile with one surface (the tiles
+    are 0.5 m, shorter than the view) and views come from the robot's own `head_camera`, placed by
+    moving the robot's floating base and re-pitching the camera; the robot is made invisible (it
+    would only show as collision capsules). scene="own": one long tile per surface and a free camera.
+    """
+
+    def __init__(self, cfg: SynthConfig = SynthConfig(), surfaces: tuple[str, ...] = SURFACE_NAMES):
         self.cfg = cfg
         self.surfaces = tuple(canonical_name(s) for s in surfaces)
-        spec = own_tile_spec(self.surfaces, cfg) if spec is None else texture_g1_tiles(spec, self.surfaces, cfg)
+        spec = g1_scene_spec(cfg.g1_tile_length) if cfg.scene == "g1" else own_tile_spec(self.surfaces, cfg)
+        spec.visual.global_.offwidth = max(spec.visual.global_.offwidth, cfg.image_size)
+        spec.visual.global_.offheight = max(spec.visual.global_.offheight, cfg.image_size)
+        self.looks = SurfaceLooks(spec, cfg.texture_size, self.surfaces)
+        _add_sun(spec)
         self.model = spec.compile()
+        self.looks.bind(self.model)
         self.data = mujoco.MjData(self.model)
-        mujoco.mj_forward(self.model, self.data)
-        self.tiles: list[TileInfo] = []
-        for k, name in enumerate(self.surfaces):
-            gid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"tile_{k:03d}")
-            if gid < 0:  # G1 scenes may name tiles differently; we textured them in name order
-                gid = sorted(
-                    (i for i in range(self.model.ngeom) if (self.model.geom(i).name or "").startswith("tile_")),
-                    key=lambda i: self.model.geom(i).name,
-                )[k]
-            cx, cy = self.data.geom_xpos[gid][:2]
-            hx, hy = self.model.geom_size[gid][:2]
-            self.tiles.append(TileInfo(
-                gid,
-                mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_MATERIAL, f"tile_mat_{k:03d}"),
-                mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_TEXTURE, f"tile_tex_{k:03d}"),
-                float(cx - hx), float(cx + hx), float(hy), name,
-            ))
-        self.renderer = Renderer(self.model, cfg.image_size, cfg.image_size)
+        m = self.model
+        tile_ids = sorted((i for i in range(m.ngeom) if (m.geom(i).name or "").startswith("tile_")),
+                          key=lambda i: m.geom(i).name)
+        if not tile_ids:
+            raise ValueError("scene has no tile_### geoms")
+        mujoco.mj_forward(m, self.data)
+        self.tiles = [TileInfo(g, float(self.data.geom_xpos[g][0] - m.geom_size[g][0]),
+                               float(self.data.geom_xpos[g][0] + m.geom_size[g][0]), float(m.geom_size[g][1]))
+                      for g in tile_ids]
+        if cfg.scene == "g1":
+            self.cam_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "head_camera")
+            if self.cam_id < 0:
+                raise ValueError("G1 scene has no camera named head_camera")
+            tiles = set(tile_ids)
+            for g in range(m.ngeom):  # hide the robot: only the floor is of interest
+                if g not in tiles:
+                    m.geom_rgba[g, 3] = 0.0
+                    m.geom_matid[g] = -1
+            self.free_qadr = int(m.jnt_qposadr[np.flatnonzero(m.jnt_type == mujoco.mjtJoint.mjJNT_FREE)[0]])
+        else:
+            self.looks.assign(tile_ids, self.surfaces)
+        self.renderer = Renderer(m, cfg.image_size, cfg.image_size)
         self._cam = mujoco.MjvCamera()
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FREE
 
     # -- appearance --
-    def set_texture(self, tile: int, surface: str, tex_seed: int) -> dict:
-        t = self.tiles[tile]
-        rng = np.random.default_rng([tex_seed, 11])
-        img = make_texture(surface, tex_seed, TextureConfig(size=self.cfg.texture_size))
-        adr = self.model.tex_adr[t.tex_id]
-        n = self.model.tex_width[t.tex_id] * self.model.tex_height[t.tex_id] * self.model.tex_nchannel[t.tex_id]
-        self.model.tex_data[adr:adr + n] = img.reshape(-1)
-        self.renderer.upload_texture(t.tex_id)
-        look = material_for(surface, tex_seed)
-        rep = float(rng.uniform(*self.cfg.texrepeat_per_m))
-        self.model.mat_texrepeat[t.mat_id] = [rep, rep]
-        self.model.mat_specular[t.mat_id] = look.specular
-        self.model.mat_shininess[t.mat_id] = look.shininess
-        self.model.mat_reflectance[t.mat_id] = look.reflectance
-        return {"texrepeat": rep, **asdict(look)}
+    def show_surface(self, surface: str, tex_seed: int) -> tuple[int, dict]:
+        """Paint `surface` for `tex_seed`; return the tile to look at and the look parameters."""
+        look = self.looks.paint(surface, tex_seed, self.renderer, self.cfg.texrepeat_per_m,
+                                self.cfg.g1_tile_length if self.cfg.scene == "g1" else None)
+        if self.cfg.scene == "g1":
+            self.looks.assign([t.geom_id for t in self.tiles], [surface] * len(self.tiles))
+            # stand 4 m in, so the whole view (≤ ~20 m ahead at the shallowest pitch) is on tiles
+            start = min(range(len(self.tiles)), key=lambda k: abs(self.tiles[k].x0 - (self.tiles[0].x0 + 4.0)))
+            return start, look
+        return self.surfaces.index(canonical_name(surface)), look
 
     def set_lighting(self, light_seed: int) -> dict:
         cfg, m = self.cfg, self.model
@@ -221,8 +289,8 @@ class TerrainRenderer:
         pitch = float(np.clip(math.degrees(math.atan2(h, d)), *cfg.pitch_limits_deg))
         d = h / math.tan(math.radians(pitch))  # keep geometry consistent after clipping
         yaw = rng.uniform(-cfg.yaw_deg, cfg.yaw_deg)
-        x = t.x0 + rng.uniform(0.05, 0.5)
-        y = rng.uniform(-0.3, 0.3) * t.y_half
+        x = t.x0 + rng.uniform(0.05, min(0.5, t.x1 - t.x0))
+        y = rng.uniform(-0.3, 0.3) * min(t.y_half, 3.0)
         return CameraPose(float(h), float(d), pitch, float(yaw), float(x), float(y))
 
     def tile_at(self, x: float, y: float) -> int | None:
@@ -231,7 +299,29 @@ class TerrainRenderer:
                 return k
         return None
 
+    def _place_robot(self, pose: CameraPose) -> None:
+        """Yaw the robot, pitch its head camera, then shift the base so the camera is at the pose."""
+        m, d, a = self.model, self.data, self.free_qadr
+        m.cam_quat[self.cam_id] = _camera_quat(pose.pitch_deg)
+        half = math.radians(pose.yaw_deg) / 2
+        d.qpos[a + 3:a + 7] = [math.cos(half), 0.0, 0.0, math.sin(half)]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_camlight(m, d)
+        d.qpos[a:a + 3] += np.array([pose.x, pose.y, pose.height]) - d.cam_xpos[self.cam_id]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_camlight(m, d)
+
+    def camera_gaze(self) -> tuple[float, float, float]:
+        """Where the head camera's optical axis meets the floor (x, y) and its height (G1 scene)."""
+        pos, mat = self.data.cam_xpos[self.cam_id], self.data.cam_xmat[self.cam_id].reshape(3, 3)
+        fwd = -mat[:, 2]
+        s = -pos[2] / fwd[2]
+        return float(pos[0] + s * fwd[0]), float(pos[1] + s * fwd[1]), float(pos[2])
+
     def render(self, pose: CameraPose) -> np.ndarray:
+        if self.cfg.scene == "g1":
+            self._place_robot(pose)
+            return self.renderer.render(self.data, self.cam_id)
         gx, gy = pose.gaze()
         self._cam.lookat[:] = [gx, gy, 0.0]
         self._cam.distance = math.hypot(pose.height, pose.lookahead)
@@ -247,23 +337,8 @@ def _scene_source(seed: int, surface: str, scene: int) -> str:
     return f"synth-s{seed}-{surface}-{scene:04d}"
 
 
-def _build_spec_from_project_scene() -> mujoco.MjSpec | None:
-    """The project's G1-on-tiles spec if woi.assets.scene provides one, else None."""
-    try:
-        from woi.assets import scene as scene_mod  # written by the assets engineer
-    except Exception:
-        return None
-    fn = getattr(scene_mod, "build_scene_spec", None) or getattr(scene_mod, "g1_scene_spec", None)
-    if fn is None:
-        return None
-    try:
-        return fn(num_tiles=len(SURFACE_NAMES))
-    except TypeError:
-        return fn()
-
-
 def generate(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), split: SplitConfig | None = SplitConfig(),
-             use_project_scene: bool = False, progress: bool = True) -> Manifest:
+             progress: bool = True) -> Manifest:
     """Render `cfg.per_surface` images of every surface into `out_dir/images/` and write
     `out_dir/manifest.jsonl` (split by scene when `split` is given). Returns the manifest."""
     from tqdm import tqdm
@@ -272,8 +347,7 @@ def generate(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), split: Split
 
     out = Path(out_dir)
     (out / "images").mkdir(parents=True, exist_ok=True)
-    spec = _build_spec_from_project_scene() if use_project_scene else None
-    tr = TerrainRenderer(cfg, spec=spec)
+    tr = TerrainRenderer(cfg)
     rows: list[ManifestRow] = []
     n_scenes = math.ceil(cfg.per_surface / cfg.views_per_scene)
     bar = tqdm(total=cfg.per_surface * len(tr.surfaces), desc="render", unit="img", disable=not progress)
@@ -284,15 +358,18 @@ def generate(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), split: Split
                 # Distinct seeds per (global seed, surface, scene): held-out scenes are unseen seeds.
                 ss = np.random.SeedSequence([cfg.seed, k, scene])
                 tex_seed, light_seed, pose_seed = (int(x) for x in ss.generate_state(3))
-                look = tr.set_texture(k, surface, tex_seed)
+                tile, look = tr.show_surface(surface, tex_seed)
                 light = tr.set_lighting(light_seed)
                 rng = np.random.default_rng(pose_seed)
                 source = _scene_source(cfg.seed, surface, scene)
                 for v in range(min(cfg.views_per_scene, cfg.per_surface - done)):
-                    pose = tr.sample_pose(k, rng)
-                    gaze_tile = tr.tile_at(*pose.gaze())
-                    label_surface = tr.surfaces[gaze_tile] if gaze_tile is not None else surface
+                    pose = tr.sample_pose(tile, rng)
                     img = tr.render(pose)
+                    # every tile under the view carries `surface` (g1: all tiles; own: a 20 m tile)
+                    gaze = tr.camera_gaze()[:2] if cfg.scene == "g1" else pose.gaze()
+                    if tr.tile_at(*gaze) is None:
+                        raise RuntimeError(f"gaze point {gaze} is off the floor; check SynthConfig")
+                    label_surface = surface
                     rel = f"images/{source}-v{v:02d}.png"
                     save_image(out / rel, img)
                     rows.append(ManifestRow(

@@ -164,21 +164,31 @@ def train_cnn(manifest, out_dir: str | Path, cfg: CNNTrainConfig = CNNTrainConfi
     model = FrictionCNN(model_cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps = cfg.epochs * ((len(xtr) + cfg.batch_size - 1) // cfg.batch_size)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=steps)
     best = {"val_mae": float("inf"), "epoch": -1}
     t0 = time.time()
+    step = 0
+
+    def set_lr() -> None:
+        # Warm-up then cosine decay over whichever runs out first, the steps or the time cap, so a
+        # run cut short by a busy machine still ends at a low learning rate.
+        progress = min(1.0, max(step / steps, (time.time() - t0) / cfg.time_cap_s))
+        scale = progress / 0.05 if progress < 0.05 else 0.5 * (1 + np.cos(np.pi * (progress - 0.05) / 0.95))
+        for g in opt.param_groups:
+            g["lr"] = cfg.lr * max(scale, 0.01)
+
     for epoch in range(cfg.epochs):
         model.train()
         perm = torch.randperm(len(xtr), generator=gen)
         total = 0.0
         for i in tqdm(range(0, len(xtr), cfg.batch_size), desc=f"epoch {epoch}", leave=False):
             idx = perm[i:i + cfg.batch_size]
+            set_lr()
             x = augment(to_tensor(xtr[idx].numpy(), model_cfg.image_size), cfg, gen)
             loss = nn.functional.l1_loss(model(x), ytr[idx])
             opt.zero_grad()
             loss.backward()
             opt.step()
-            sched.step()
+            step += 1
             total += loss.item() * len(idx)
         val_mae = float(np.abs(predict_tensor(model, xva) - yva.numpy()).mean())
         elapsed = time.time() - t0
@@ -187,7 +197,7 @@ def train_cnn(manifest, out_dir: str | Path, cfg: CNNTrainConfig = CNNTrainConfi
         if val_mae < best["val_mae"]:
             best = {"val_mae": val_mae, "epoch": epoch}
             save_checkpoint(model, out_dir, {**best, "train_config": asdict(cfg), "elapsed_s": elapsed})
-        if elapsed > cfg.time_cap_s:
+        if elapsed > cfg.time_cap_s or step >= steps:
             log(f"time cap {cfg.time_cap_s}s reached after epoch {epoch}")
             break
     log(f"best val_mae {best['val_mae']:.4f} at epoch {best['epoch']}")

@@ -1,0 +1,148 @@
+"""The 1 Hz friction service: a background thread predicts μ from the newest camera frame and
+publishes (μ_pred, timestamp); the control loop reads the latest value without ever blocking.
+
+Readers get a `FrictionReading` with a status: "ok" (fresh), "stale" (the last good prediction is
+older than `max_age_s`: the last good value is still reported, marked stale, unless
+`stale_uses_safe`), "failed" (the last cycle raised or returned a non-finite μ: the last good value
+is used if still fresh, else the safe value) or "no_data" (nothing predicted yet: the safe value).
+The safe value defaults to 0.1 — assume ice — so a blind robot walks cautiously.
+
+Publishing swaps one immutable tuple (atomic under the GIL), so `read()` takes no lock and cannot
+wait on a prediction in progress.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    period_s: float = 1.0  # one prediction per second (the paper's 1 Hz)
+    max_age_s: float = 2.5  # a prediction older than this is stale
+    safe_mu: float = 0.1  # used when there is no usable prediction (assume ice)
+    stale_uses_safe: bool = False  # stale → safe value instead of the last good one
+
+    def __post_init__(self) -> None:
+        if self.period_s <= 0 or self.max_age_s <= 0:
+            raise ValueError(f"period_s={self.period_s} and max_age_s={self.max_age_s} must be > 0")
+        if not 0 <= self.safe_mu <= 1:
+            raise ValueError(f"safe_mu={self.safe_mu} outside [0, 1]")
+
+
+@dataclass(frozen=True)
+class FrictionReading:
+    mu: float  # the value the controller should use
+    status: str  # ok | stale | failed | no_data
+    timestamp: float  # clock time of the prediction behind `mu` (nan if none)
+    age_s: float  # now − timestamp (inf if none)
+    mu_pred: float  # last good prediction (nan if none)
+    error: str = ""  # last failure, if any
+
+
+class LatestFrame:
+    """A one-slot mailbox: the camera puts frames, the service takes the newest (older ones are
+    simply overwritten — the predictor should never work on a backlog)."""
+
+    def __init__(self):
+        self._item: tuple[np.ndarray, float] | None = None
+
+    def put(self, frame: np.ndarray, timestamp: float | None = None) -> None:
+        self._item = (frame, time.monotonic() if timestamp is None else timestamp)
+
+    def get(self) -> np.ndarray | None:
+        item = self._item
+        return None if item is None else item[0]
+
+    __call__ = get
+
+
+class FrictionService:
+    """predictor: any FrictionPredictor (or a callable images → μ array); frames: a callable
+    returning the newest frame (H×W×3 uint8) or None, e.g. a LatestFrame."""
+
+    def __init__(self, predictor, frames: Callable[[], np.ndarray | None], cfg: ServiceConfig = ServiceConfig(),
+                 clock: Callable[[], float] = time.monotonic):
+        self.predictor = predictor
+        self.frames = frames
+        self.cfg = cfg
+        self.clock = clock
+        # (mu_pred, timestamp) of the last good prediction, and the last error: swapped atomically.
+        self._good: tuple[float, float] | None = None
+        self._last_error: tuple[str, float] | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.cycles = 0
+        self.failures = 0
+        self.cycle_done = threading.Event()  # set after every cycle (tests and monitors wait on it)
+
+    # -- one cycle, also usable synchronously --
+    def step(self) -> bool:
+        """Predict once from the newest frame; True if a good value was published."""
+        try:
+            frame = self.frames()
+            if frame is None:
+                raise RuntimeError("no camera frame available")
+            fn = getattr(self.predictor, "predict", self.predictor)
+            mu = float(np.asarray(fn(frame)).reshape(-1)[0])
+            if not math.isfinite(mu):
+                raise ValueError(f"predictor returned non-finite μ {mu}")
+            self._good = (min(1.0, max(0.0, mu)), self.clock())
+            self._last_error = None
+            ok = True
+        except Exception as err:  # any failure is reported, never raised into the control loop
+            self._last_error = (f"{type(err).__name__}: {err}", self.clock())
+            self.failures += 1
+            ok = False
+        self.cycles += 1
+        self.cycle_done.set()
+        return ok
+
+    def read(self) -> FrictionReading:
+        """The value to use now. Never blocks."""
+        now, good, err, cfg = self.clock(), self._good, self._last_error, self.cfg
+        if good is None:
+            return FrictionReading(cfg.safe_mu, "no_data" if err is None else "failed", math.nan, math.inf,
+                                   math.nan, err[0] if err else "")
+        mu, ts = good
+        age = now - ts
+        fresh = age <= cfg.max_age_s
+        if err is not None and err[1] >= ts:
+            return FrictionReading(mu if fresh else cfg.safe_mu, "failed", ts, age, mu, err[0])
+        if not fresh:
+            return FrictionReading(cfg.safe_mu if cfg.stale_uses_safe else mu, "stale", ts, age, mu)
+        return FrictionReading(mu, "ok", ts, age, mu)
+
+    # -- background thread --
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            start = time.monotonic()
+            self.step()
+            # wait out the rest of the period (wakes at once on stop)
+            self._stop.wait(max(0.0, self.cfg.period_s - (time.monotonic() - start)))
+
+    def start(self) -> "FrictionService":
+        if self._thread is not None and self._thread.is_alive():
+            return self
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="woi-friction-service", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float | None = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    def __enter__(self) -> "FrictionService":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
