@@ -6,7 +6,8 @@ For each preset and env count:
                  K control steps (decimation × K substeps) on all threads, no Python in between;
   (b) backend  — `MujocoCpuBackend.step` called once per control step, as training does, returning
                  its SimState tensors;
-  (c) ratio    — (b) / (a), target ≥ 0.85 at 256 envs.
+  (c) ratio    — (b) / (a), target ≥ 0.85 at 256 envs: best of (b) over best of (a), and the median
+                 of the ratios of back-to-back (a, b) pairs (robust to load from other processes).
 Plus (d) a Python ThreadPoolExecutor around the GIL-free `mujoco.mj_step` at 256 envs (the
 alternative the backend did not choose), and the speedups of the cpu preset's fidelity trades.
 
@@ -201,6 +202,8 @@ def measure(cfg: scene.SceneConfig, n: int, bench: BenchConfig, chunk_size: int 
         dq = np.abs(final_a[:, 1:1 + nq] - final_b[:, 1:1 + nq]).max(axis=1)
         result.update({"backend_steps_per_s": round(max(rates)), "backend_median": round(statistics.median(rates)),
                        "ratio": round(max(rates) / max(limits), 3),
+                       # (a) and (b) alternate, so each pair saw about the same load from other processes
+                       "ratio_median_of_pairs": round(statistics.median(b / a for a, b in zip(limits, rates)), 3),
                        "final_qpos_diff_median": float(f"{np.median(dq):.2g}"),
                        "final_qpos_diff_max": float(f"{dq.max():.2g}"),
                        "unstable_envs": int(last.unstable.sum())})
@@ -233,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
 
     bench = BenchConfig()
     if args.quick:
-        bench = BenchConfig(env_counts=(64, 256), window_s=0.2, warmup_s=0.3, repeats=1)
+        bench = BenchConfig(env_counts=(64, 256), window_s=0.1, warmup_s=0.2, repeats=1)
     overrides = {k: v for k, v in dict(
         env_counts=tuple(args.envs) if args.envs else None, presets=tuple(args.presets) if args.presets else None,
         window_s=args.window, repeats=args.repeats, chunk_sizes=tuple(args.chunk_sizes) or None,
