@@ -54,3 +54,20 @@ def test_rendered_views_are_labeled_and_vary(tmp_path):
         assert np.abs(a.astype(int) - b.astype(int)).mean() > 1
     finally:
         tr.close()
+
+
+def test_render_failure_names_the_missing_package(monkeypatch):
+    import mujoco
+
+    from woi.sim import render
+
+    def broken(*a, **k):
+        raise RuntimeError("Cannot initialize a EGL device display")
+
+    monkeypatch.setattr(mujoco, "Renderer", broken)
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1 1 .1' type='plane'/></worldbody></mujoco>")
+    with pytest.raises(render.RenderError, match="apt-get install") as info:
+        render.Renderer(model, 32, 32)
+    assert render.gl_backend() in str(info.value)
+    with pytest.raises(render.RenderError, match="offscreen buffer"):
+        render.Renderer(model, 4000, 32)
