@@ -26,6 +26,9 @@ def test_rendered_views_are_labeled_and_vary(tmp_path):
 
     cfg = SynthConfig(per_surface=3, views_per_scene=3, image_size=32, texture_size=64)
     m = generate(tmp_path, cfg, split=None, progress=False)
+    own = generate(tmp_path / "own", SynthConfig(per_surface=1, image_size=32, texture_size=64, scene="own"),
+                   split=None, progress=False)
+    assert len(own) == 10
     assert len(m) == 30
     back = read_manifest(tmp_path / "manifest.jsonl")
     for r in back.rows:
@@ -37,16 +40,21 @@ def test_rendered_views_are_labeled_and_vary(tmp_path):
     views = [load_image(back.path_of(r)) for r in back.rows if r.surface == "icy"]
     assert np.abs(views[0].astype(int) - views[1].astype(int)).mean() > 1  # camera pose varies
 
-    tr = TerrainRenderer(cfg)
+    tr = TerrainRenderer(cfg)  # the G1 scene through the robot's head_camera
     try:
-        # friction of each tile geom is its surface μ; the gaze point is on the labeled tile
-        for k, t in enumerate(tr.tiles):
-            assert tr.model.geom_friction[t.geom_id][0] == pytest.approx(get_surface(t.surface).mu)
-            pose = tr.sample_pose(k, np.random.default_rng(k))
-            assert tr.tile_at(*pose.gaze()) == k
+        for s in ("icy", "sandy"):
+            tile, _ = tr.show_surface(s, 3)
+            # every tile now shows the surface and carries its μ (what the physics sees)
+            for t in tr.tiles:
+                assert tr.model.geom_friction[t.geom_id][0] == pytest.approx(get_surface(s).mu)
+                assert tr.model.geom_matid[t.geom_id] == tr.looks.mat_id[s]
+            pose = tr.sample_pose(tile, np.random.default_rng(1))
+            tr.render(pose)
+            gx, gy, h = tr.camera_gaze()
+            assert h == pytest.approx(pose.height, abs=1e-6)
+            assert (gx, gy) == pytest.approx(pose.gaze(), abs=1e-3)  # head camera really at the pose
         # lighting changes the image of the same view
-        pose = tr.sample_pose(0, np.random.default_rng(0))
-        tr.set_texture(0, "dry_street", 0)
+        pose = tr.sample_pose(tile, np.random.default_rng(0))
         tr.set_lighting(0)
         a = tr.render(pose)
         tr.set_lighting(1)
