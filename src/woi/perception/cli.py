@@ -80,7 +80,7 @@ def _fit_noise(args) -> int:
     res = evaluate(_make(args), m, split=args.split)
     model = fit_noise_model(res.pred, res.true, res.surface, outlier_threshold=args.outlier_threshold,
                             min_dropout=args.min_dropout, dropout_value=args.dropout_value,
-                            fitted_on={"predictor": args.backend, "checkpoint": str(args.checkpoint or "default"),
+                            fitted_on={"predictor": args.backend, "checkpoint": str(args.checkpoint or "woi/checkpoints/predictor_cnn (shipped)"),
                                        "manifest": str(args.manifest), "split": args.split, "n": res.n,
                                        "mae": res.mae, "rmse": res.rmse})
     out = model.to_json(args.out or DEFAULT_NOISE_MODEL)

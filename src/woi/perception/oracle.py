@@ -65,7 +65,7 @@ class NoiseModel:
             "dropout": self.dropout,
             "dropout_value": self.dropout_value,
             "min_std": self.min_std,
-            "global": asdict(self.global_),
+            "global": {k: v for k, v in asdict(self.global_).items() if k != "mu"},  # strict JSON: no NaN
             "surfaces": {k: asdict(v) for k, v in self.surfaces.items()},
         }
         path = Path(path)
