@@ -87,6 +87,7 @@ class LocomotionEnv(VecEnv):
         self.step_timed_out = torch.zeros(n, dtype=torch.bool)
         self.reset_count = 0
         self.unstable_count = 0
+        self.nonfinite_obs_count = 0   # env-steps whose observations held NaN/inf (zeroed before returning)
 
         self._reset_envs(torch.arange(n))
         self.state = self.sim.state()
@@ -308,6 +309,7 @@ class LocomotionEnv(VecEnv):
                 bad = (~torch.isfinite(value.reshape(self.num_envs, -1))).any(dim=1)
                 obs[key] = torch.nan_to_num(value, nan=0.0, posinf=0.0, neginf=0.0)
                 self.unstable_count += int(bad.sum())
+                self.nonfinite_obs_count += int(bad.sum())
         self.obs = obs
 
     # ------------------------------------------------------------------ for evaluation and tools
