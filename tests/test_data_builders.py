@@ -37,7 +37,8 @@ def test_video_builder_rate_dedup_and_labels(tmp_path):
     # 2 s at 10 fps: first second static scene A, second second scene B → at 2 fps we sample 4
     # frames, two of each scene, and the repeat of each scene is a near-duplicate.
     _write_video(vids / "walk1.mp4", [_scene(0)] * 10 + [_scene(5)] * 10)
-    _write_video(vids / "walk2.mp4", [_scene(7 + i // 5) for i in range(20)])
+    black = np.zeros((64, 64, 3), np.uint8)
+    _write_video(vids / "walk2.mp4", [_scene(7 + i // 5) for i in range(20)] + [black] * 10)
     _write_video(vids / "unlabeled.mp4", [_scene(9)] * 5)
     (vids / "broken.mp4").write_bytes(b"\x00\x00\x00 not a video")
     labels = tmp_path / "labels.csv"
@@ -48,6 +49,7 @@ def test_video_builder_rate_dedup_and_labels(tmp_path):
         by_video.setdefault(r.source_id, []).append(r)
     assert len(by_video["walk1"]) == 2 and report.duplicates >= 2
     assert len(by_video["walk2"]) == 4  # four different scenes sampled, none duplicates
+    assert sum("walk2.mp4#" in b and "blank" in b for b in report.bad) == 2  # black frames 20, 25
     assert {r.surface for r in by_video["walk2"]} == {"rainy_street"}
     assert by_video["walk1"][0].licence == "CC-BY"
     assert any("broken.mp4" in b for b in report.bad)  # reported, others still built

@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from woi.cli import main
 
 
@@ -18,6 +20,10 @@ def test_synth_stats_split_export(tmp_path, capsys):
     assert main(["dataset", "export", str(tmp_path / "re.csv"), "--out", str(tmp_path / "flat"), "--format", "jsonl"]) == 0
     rows = [json.loads(l) for l in (tmp_path / "flat.jsonl").read_text().splitlines()]
     assert len(rows) == 40 and {r["split"] for r in rows} == {"train"}
+    datasets = pytest.importorskip("datasets")
+    assert main(["dataset", "export", str(out / "manifest.jsonl"), "--out", str(tmp_path / "hf")]) == 0
+    dd = datasets.load_from_disk(str(tmp_path / "hf"))
+    assert sum(len(v) for v in dd.values()) == 40 and dd["train"][0]["image"].size == (32, 32)
 
 
 def test_build_reports_missing_args(tmp_path, capsys):

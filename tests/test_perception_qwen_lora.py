@@ -129,3 +129,24 @@ def test_bad_image_shape_is_rejected_before_the_model(tiny_model):
     pred = QwenLoraPredictor(cfg=_cfg(tiny_model))
     with pytest.raises(ImageError, match=r"\(4, 4\)"):
         pred.predict(np.zeros((4, 4), np.uint8))
+
+
+@pytest.mark.slow  # loads the tiny VLM twice and runs a few training steps
+def test_cli_train_and_eval_qwen_lora(tiny_model, tmp_path):
+    import json
+
+    from woi.cli import main
+
+    ds = tmp_path / "ds"
+    assert main(["dataset", "synth", "--out", str(ds), "--per-surface", "3", "--views-per-scene", "1",
+                 "--size", "32", "--scene", "own", "--fractions", "0.34", "0.33", "0.33"]) == 0
+    m = str(ds / "manifest.jsonl")
+    adapter = tmp_path / "adapter"
+    assert main(["predictor", "train", "--backend", "qwen_lora", "--manifest", m, "--model", str(tiny_model),
+                 "--local-files-only", "--out", str(adapter), "--rank", "2", "--image-size", "28",
+                 "--epochs", "1", "--max-steps", "2", "--batch-size", "5"]) == 0
+    assert (adapter / "adapter_config.json").is_file()
+    assert main(["predictor", "eval", "--backend", "qwen_lora", "--manifest", m, "--model", str(tiny_model),
+                 "--local-files-only", "--checkpoint", str(adapter), "--split", "test",
+                 "--json", str(tmp_path / "e.json"), "--plot", str(tmp_path / "e.png")]) == 0
+    assert json.loads((tmp_path / "e.json").read_text())["n"] == 10

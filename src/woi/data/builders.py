@@ -122,9 +122,10 @@ def read_video_labels(path: str | Path) -> dict[str, dict]:
 # ---- builders --------------------------------------------------------------------------------
 
 
-def frames_from_video(path: Path, fps: float, report: BuildReport):
-    """Yield (frame_index, time_s, frame) at about `fps` per second; decode failures are reported
-    and end that video's stream (ffmpeg cannot seek past a broken packet reliably)."""
+def frames_from_video(path: Path, fps: float, report: BuildReport, max_consecutive_errors: int = 3):
+    """Yield (frame_index, time_s, frame) at about `fps` per second. A frame that fails to decode
+    is reported and skipped; only `max_consecutive_errors` failures in a row end the video (the
+    stream is then unreadable from there on)."""
     import imageio.v2 as iio
 
     try:
@@ -135,15 +136,21 @@ def frames_from_video(path: Path, fps: float, report: BuildReport):
     try:
         src_fps = float(reader.get_meta_data().get("fps") or 0) or 30.0
         step = max(1, int(round(src_fps / fps)))
-        i = 0
+        i, errors = 0, 0
         while True:
             try:
                 frame = reader.get_next_data()
+                errors = 0
             except (IndexError, StopIteration):
                 break
             except Exception as err:
                 report.bad.append(f"{path}#{i}: decode failed ({type(err).__name__}: {err})")
-                break
+                errors += 1
+                i += 1
+                if errors >= max_consecutive_errors:
+                    report.bad.append(f"{path}: {errors} decode failures in a row; rest of the video unreadable")
+                    break
+                continue
             if i % step == 0:
                 yield i, i / src_fps, np.asarray(frame)
             i += 1

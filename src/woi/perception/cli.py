@@ -33,8 +33,10 @@ def _train(args) -> int:
     elif args.backend == "qwen_lora":
         from woi.perception.qwen_lora import QwenLoraConfig, QwenTrainConfig, train_qwen_lora
 
-        cfg = QwenLoraConfig(model=args.model, rank=args.rank)
-        tcfg = QwenTrainConfig(epochs=args.epochs or QwenTrainConfig.epochs, time_cap_s=args.time_cap, seed=args.seed)
+        cfg = QwenLoraConfig(model=args.model, rank=args.rank, image_size=args.image_size, mode=args.mode,
+                             local_files_only=args.local_files_only)
+        tcfg = QwenTrainConfig(epochs=args.epochs or QwenTrainConfig.epochs, time_cap_s=args.time_cap, seed=args.seed,
+                               batch_size=args.batch_size, max_steps=args.max_steps)
         if not args.out:
             print("error: --out ADAPTER_DIR is required for qwen_lora", file=sys.stderr)
             return 2
@@ -52,7 +54,10 @@ def _make(args):
     if args.backend == "cnn":
         return make_predictor("cnn", checkpoint=args.checkpoint)
     if args.backend == "qwen_lora":
-        return make_predictor("qwen_lora", adapter=args.checkpoint, model=args.model)
+        from woi.perception.qwen_lora import QwenLoraConfig
+
+        return make_predictor("qwen_lora", adapter=args.checkpoint, model=args.model,
+                              cfg=QwenLoraConfig(local_files_only=args.local_files_only))
     raise ValueError(f"backend {args.backend!r} cannot be evaluated on images alone")
 
 
@@ -96,6 +101,7 @@ def register(subparsers) -> None:
         q.add_argument("--backend", choices=("cnn", "qwen_lora"), default="cnn")
         q.add_argument("--manifest", required=True)
         q.add_argument("--model", default="Qwen/Qwen2.5-VL-7B-Instruct", help="qwen_lora base model id or path")
+        q.add_argument("--local-files-only", action="store_true", help="qwen_lora: never download")
         if need_ckpt:
             q.add_argument("--checkpoint", help="cnn checkpoint folder / qwen_lora adapter folder (default: shipped cnn)")
 
@@ -106,6 +112,10 @@ def register(subparsers) -> None:
     t.add_argument("--time-cap", type=float, default=900.0, help="seconds of training before stopping")
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--rank", type=int, default=16, help="qwen_lora LoRA rank")
+    t.add_argument("--image-size", type=int, default=224, help="qwen_lora square input side (multiple of 28)")
+    t.add_argument("--mode", choices=("regression", "text"), default="regression", help="qwen_lora output mode")
+    t.add_argument("--batch-size", type=int, default=4, help="qwen_lora batch size")
+    t.add_argument("--max-steps", type=int, help="qwen_lora: stop after this many optimiser steps")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--log", help="also append the log to this file")
     t.set_defaults(func=_train)
