@@ -18,8 +18,8 @@ are cheaper to simulate.
 processes on this shared machine falls on both alike; the JSON gives the ratio of the totals and the
 median of the ratios over blocks of steps, with the machine's load average.
 
-  python benchmarks/env_throughput.py                    # cpu preset, 256 envs, 300 steps (~1 min on 2 cores)
-  python benchmarks/env_throughput.py --preset paper     # 29 DoF, ~10× slower physics
+  python benchmarks/env_throughput.py                               # cpu preset, 256 envs, 300 steps (~30 s on 2 cores)
+  python benchmarks/env_throughput.py --preset paper --steps 100    # 29 DoF, ~7× slower physics (~1 min)
 """
 
 from __future__ import annotations

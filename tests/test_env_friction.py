@@ -8,7 +8,7 @@ import math
 import pytest
 import torch
 
-from woi.assets.scene import CPU_SCENE, TileConfig
+from woi.assets.scene import CPU_SCENE
 from woi.envs import friction as fr
 from woi.envs.config import DomainRandConfig, EnvConfig, FrictionConfig, ObservationConfig, OracleConfig
 from woi.envs.geometry import yaw_quat

@@ -51,7 +51,7 @@ def random_rollout(preset: str, num_envs: int, steps: int, action_std: float = 1
         env.close()
 
 
-def check(stats: dict, steps: int, num_envs: int) -> None:
+def check(stats: dict, num_envs: int) -> None:
     # Random actions make robots fall: the reset path ran many times, and each reset was a done.
     assert stats["resets"] == stats["dones"] > num_envs
     # Sim blow-ups would be reset too, but with these actions the physics must stay sound.
@@ -63,7 +63,7 @@ def check(stats: dict, steps: int, num_envs: int) -> None:
 @pytest.mark.parametrize("preset", ["cpu", "paper"])
 def test_small_random_rollout_has_no_nan(preset):
     stats = random_rollout(preset, num_envs=8, steps=150)
-    check(stats, 150, 8)
+    check(stats, 8)
 
 
 def test_large_actions_stay_finite():
@@ -77,10 +77,10 @@ def test_large_actions_stay_finite():
 @pytest.mark.slow
 def test_cpu_preset_256_envs_1000_steps_no_nan():
     stats = random_rollout("cpu", num_envs=256, steps=1000)
-    check(stats, 1000, 256)
+    check(stats, 256)
 
 
 @pytest.mark.slow
 def test_paper_preset_256_envs_1000_steps_no_nan():
     stats = random_rollout("paper", num_envs=256, steps=1000)
-    check(stats, 1000, 256)
+    check(stats, 256)
