@@ -1,0 +1,66 @@
+"""Training throughput: env steps/s of PPO training (collection + update) next to the bare env's rate,
+measured in the same run on the same preset, with the split between collection and update.
+
+    python benchmarks/train_throughput.py [--preset cpu] [--method woi] [--iterations 3]
+
+Prints JSON; `ratio` = training steps/s ÷ bare env steps/s (target ≥ 0.6 on the cpu preset).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+
+import torch
+
+from woi.configs.presets import experiment
+from woi.rl.trainer import Trainer
+from woi.utils.threads import torch_threads
+
+
+def bare_env_rate(env, steps: int) -> float:
+    actions = torch.zeros(env.num_envs, env.num_actions)
+    with torch.inference_mode(), torch_threads(1):
+        env.reset_all()
+        t = time.perf_counter()
+        for _ in range(steps):
+            env.step(actions + 0.05 * torch.randn_like(actions))
+        return steps * env.num_envs / (time.perf_counter() - t)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--method", default="woi")
+    ap.add_argument("--num-envs", type=int, default=None)
+    ap.add_argument("--iterations", type=int, default=3)
+    args = ap.parse_args()
+    exp = experiment(args.preset, args.method)
+    if args.num_envs:
+        exp.env.num_envs = args.num_envs
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = Trainer(exp, tmp, quiet=True)
+        trainer.learn(1)                                     # warm-up iteration (allocations, first resets)
+        history = trainer.learn(args.iterations)[-args.iterations:]
+        env_rate = bare_env_rate(trainer.env, exp.train.num_steps_per_env * args.iterations)
+    collect = sum(r["collect_s"] for r in history)
+    update = sum(r["update_s"] for r in history)
+    steps = sum(exp.train.num_steps_per_env * exp.env.num_envs for _ in history)
+    train_rate = steps / (collect + update)
+    print(json.dumps({
+        "preset": args.preset, "method": args.method, "num_envs": exp.env.num_envs,
+        "steps_per_iteration": exp.train.num_steps_per_env * exp.env.num_envs,
+        "train_env_steps_per_s": round(train_rate, 1),
+        "collection_env_steps_per_s": round(steps / collect, 1),
+        "bare_env_steps_per_s": round(env_rate, 1),
+        "ratio": round(train_rate / env_rate, 3),
+        "collection_s_per_iteration": round(collect / len(history), 3),
+        "update_s_per_iteration": round(update / len(history), 3),
+        "update_fraction": round(update / (collect + update), 3),
+    }, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,87 @@
+"""Training: repeatable seeds, resume after a kill, the paper preset's smoke run."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from woi.configs.presets import experiment
+from woi.rl.checkpoint import load_checkpoint
+from woi.rl.trainer import Trainer
+
+
+def tiny(preset="cpu", method="woi", seed=0):
+    exp = experiment(preset, method)
+    exp.env.num_envs = 8
+    exp.train.num_steps_per_env = 4
+    exp.train.save_interval = 1
+    exp.train.seed = seed
+    return exp
+
+
+def test_same_seed_same_run(tmp_path):
+    a = Trainer(tiny(), tmp_path / "a", quiet=True).learn(2)
+    b = Trainer(tiny(), tmp_path / "b", quiet=True).learn(2)
+    keys = ("mean_reward", "loss/surrogate", "loss/value", "loss/estimator_mse")
+    assert [[r[k] for k in keys] for r in a] == [[r[k] for k in keys] for r in b]
+    c = Trainer(tiny(seed=1), tmp_path / "c", quiet=True).learn(2)
+    assert [r["loss/value"] for r in c] != [r["loss/value"] for r in a]
+
+
+def test_checkpoint_rejects_another_preset(tmp_path):
+    Trainer(tiny(), tmp_path / "r", quiet=True).learn(1)
+    with pytest.raises(ValueError, match="preset 'cpu'.*'paper'"):
+        load_checkpoint(tmp_path / "r" / "checkpoints" / "latest.pt", expect_preset="paper")
+
+
+def test_resume_after_kill_continues_from_last_checkpoint(tmp_path):
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "woi.cli", "train", "--num-envs", "8", "--steps-per-env", "4",
+           "--save-interval", "1", "--iterations", "1000", "--run-dir", str(run)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    latest = run / "checkpoints" / "latest.pt"
+    deadline = time.time() + 240
+    try:
+        while time.time() < deadline:
+            if latest.exists() and load_checkpoint(latest)["iteration"] >= 2:
+                break
+            time.sleep(0.5)
+        else:
+            pytest.fail("training wrote no second checkpoint in time")
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    before = load_checkpoint(latest)          # atomic writes: the file is complete even after a kill
+    assert before["iteration"] >= 2
+    resumed = Trainer(tiny(), run, resume=True, quiet=True)
+    assert resumed.iteration == before["iteration"]
+    assert resumed.env_steps == before["env_steps"] == before["iteration"] * 8 * 4
+    assert resumed.env.common_step_counter == before["common_step_counter"]
+    resumed.learn(1)
+    after = load_checkpoint(latest)
+    assert after["iteration"] == before["iteration"] + 1
+    assert after["env_steps"] == before["env_steps"] + 32
+    assert len(after["history"]) == before["iteration"] + 1
+    actor_before = before["alg"]["actor_state_dict"]
+    assert any(not torch.equal(v, after["alg"]["actor_state_dict"][k]) for k, v in actor_before.items())
+
+
+def test_paper_preset_starts_and_makes_progress(tmp_path):
+    exp = tiny("paper")
+    trainer = Trainer(exp, tmp_path / "paper", quiet=True)
+    assert trainer.env.num_actions == 29
+    history = trainer.learn(2)
+    assert trainer.env_steps == 2 * 8 * 4
+    assert all(torch.isfinite(torch.tensor(r["loss/value"])) for r in history)
+    assert (tmp_path / "paper" / "checkpoints" / "latest.pt").exists()
+
+
+@pytest.mark.parametrize("method", ["legged_gym", "dwl", "wo_both", "woi_lstm"])
+def test_each_method_trains_an_iteration(tmp_path, method):
+    trainer = Trainer(tiny(method=method), tmp_path / method, quiet=True)
+    history = trainer.learn(1)
+    assert history[-1]["env_steps"] == 32
