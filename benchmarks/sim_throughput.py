@@ -50,9 +50,10 @@ STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 class BenchConfig:
     presets: tuple[str, ...] = ("cpu", "paper")
     env_counts: tuple[int, ...] = (64, 256, 1024)
-    window_s: float = 0.5          # simulated seconds per measured window (K = window_s / control_dt)
+    window_s: float = 0.3          # simulated seconds per measured window (K = window_s / control_dt)
     warmup_s: float = 0.5          # spread of the robots' ages at the window's start
-    repeats: int = 3               # (a) and (b) alternate this many times; the best of each is kept
+    repeats: int = 4               # (a) and (b) alternate this many times (short windows, many pairs:
+                                   # on a shared machine the load changes from second to second)
     threadpool_envs: int = 256
     fidelity_envs: int = 256
     chunk_sizes: tuple[int, ...] = ()   # extra backend chunk sizes to try at 256 envs (empty: none)
@@ -211,6 +212,12 @@ def measure(cfg: scene.SceneConfig, n: int, bench: BenchConfig, chunk_size: int 
     return result
 
 
+def _limit_setup(cfg: scene.SceneConfig, n: int, bench: BenchConfig):
+    backend = MujocoCpuBackend(cfg, n, nthread=bench.nthread)
+    snap = make_snapshot(backend, bench, window_steps(cfg, bench), bench.seed)
+    return backend, snap, mujoco.rollout.Rollout(nthread=bench.nthread)
+
+
 FIDELITY_VARIANTS = {
     # each restores one of the cpu preset's trades to the full-fidelity setting
     "full_collision": dict(collision="full", self_collision=True),
@@ -226,8 +233,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="64 and 256 envs, 1 repeat, short windows (< 1 min)")
     p.add_argument("--envs", type=int, nargs="+", help="env counts (default 64 256 1024)")
     p.add_argument("--presets", nargs="+", choices=sorted(scene.SCENES), help="default: cpu paper")
-    p.add_argument("--window", type=float, help="simulated seconds per measured window (default 0.5)")
-    p.add_argument("--repeats", type=int, help="alternating repeats of (a) and (b) (default 3)")
+    p.add_argument("--window", type=float, help="simulated seconds per measured window (default 0.3)")
+    p.add_argument("--repeats", type=int, help="alternating repeats of (a) and (b) (default 4)")
     p.add_argument("--chunk-sizes", type=int, nargs="*", default=[], help="backend chunk sizes to try at 256 envs")
     p.add_argument("--threads", type=int, help="threads (default: all cores)")
     p.add_argument("--no-fidelity", action="store_true", help="skip the cpu preset's fidelity-trade speedups")
@@ -274,24 +281,37 @@ def main(argv: list[str] | None = None) -> int:
             backend = MujocoCpuBackend(cfg, bench.threadpool_envs, nthread=bench.nthread)
             snap = make_snapshot(backend, bench, window_steps(cfg, bench), bench.seed)
             pool = mujoco.rollout.Rollout(nthread=bench.nthread)
-            limit = max(run_limit(backend, snap, pool)[0] for _ in range(bench.repeats))
+            limits, rates = [], []
+            for _ in range(bench.repeats):      # alternate, so each pair sees about the same load
+                limits.append(run_limit(backend, snap, pool)[0])
+                rates.append(run_threadpool(backend, snap, bench.nthread))
             pool.close()
-            rate = max(run_threadpool(backend, snap, bench.nthread) for _ in range(bench.repeats))
             backend.close()
-            tp[pr] = {"envs": bench.threadpool_envs, "threadpool_steps_per_s": round(rate),
-                      "limit_steps_per_s": round(limit), "ratio": round(rate / limit, 3)}
+            tp[pr] = {"envs": bench.threadpool_envs, "threadpool_steps_per_s": round(max(rates)),
+                      "limit_steps_per_s": round(max(limits)),
+                      "ratio_median_of_pairs": round(statistics.median(r / a for a, r in zip(limits, rates)), 3)}
         out["threadpool_mj_step"] = tp
 
     if not args.no_fidelity:
-        base = measure(scene.CPU_SCENE, bench.fidelity_envs, bench, with_backend=False)
-        fid = {"envs": bench.fidelity_envs, "cpu_preset_limit_steps_per_s": base["limit_steps_per_s"],
-               "cpu_preset_contacts_per_env": base["contacts_per_env"], "variants": {}}
+        n = bench.fidelity_envs
+        base = _limit_setup(scene.CPU_SCENE, n, bench)
+        fid = {"envs": n, "cpu_preset_contacts_per_env": round(contacts_per_env(base[0], base[1]), 1),
+               "variants": {}}
         for name, change in tqdm(FIDELITY_VARIANTS.items(), desc="fidelity trades", file=sys.stderr):
-            r = measure(scene.with_overrides(scene.CPU_SCENE, **change), bench.fidelity_envs, bench,
-                        with_backend=False)
-            fid["variants"][name] = {"limit_steps_per_s": r["limit_steps_per_s"],
-                                     "contacts_per_env": r["contacts_per_env"],
-                                     "speedup_of_the_trade": round(base["limit_steps_per_s"] / r["limit_steps_per_s"], 2)}
+            var = _limit_setup(scene.with_overrides(scene.CPU_SCENE, **change), n, bench)
+            base_rates, var_rates = [], []
+            for _ in range(bench.repeats):      # alternate preset and variant: pairs share the load
+                base_rates.append(run_limit(*base)[0])
+                var_rates.append(run_limit(*var)[0])
+            fid["variants"][name] = {
+                "change": change, "limit_steps_per_s": round(max(var_rates)),
+                "cpu_preset_limit_steps_per_s": round(max(base_rates)),
+                "contacts_per_env": round(contacts_per_env(var[0], var[1]), 1),
+                "speedup_of_the_trade": round(statistics.median(b / v for b, v in zip(base_rates, var_rates)), 2)}
+            var[0].close()
+            var[2].close()
+        base[0].close()
+        base[2].close()
         out["cpu_fidelity_trades"] = fid
 
     out["machine"]["loadavg_1min_at_end"] = round(os.getloadavg()[0], 2)
