@@ -1,0 +1,158 @@
+"""`woi deploy sim2sim` (camera-in-the-loop MuJoCo) and `woi deploy real` (the G1 over DDS)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "cpu_woi.pt"
+
+
+def _checkpoint(path: str) -> Path:
+    p = Path(path)
+    if not p.exists():
+        raise SystemExit(f"checkpoint not found: {p} (pass --checkpoint, a training .pt or an exported .onnx)")
+    return p
+
+
+def _fmt(v, digits: int = 1) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
+
+
+def summary_table(rows: list[dict]) -> str:
+    """Markdown table of sim2sim summaries, one row per predictor."""
+    head = ("| predictor | physics | scenario | N | E_succ % | E_surv % | E_stuck % | E_slip % | T_trial s "
+            "| distance m | μ_pred MAE | predictor period (sim s) |")
+    lines = [head, "|" + "|".join(["---"] * 12) + "|"]
+    for r in rows:
+        lines.append(f"| {r['predictor']} | {r['physics']} | {r['scenario']} | {r['n_episodes']} | "
+                     f"{_fmt(r['E_succ'])} | {_fmt(r['E_surv'])} | {_fmt(r['E_stuck'])} | {_fmt(r['E_slip'])} | "
+                     f"{_fmt(r['T_trial'], 2)} | {_fmt(r['mean_distance'], 2)} | {_fmt(r['mu_pred_mae'], 3)} | "
+                     f"{_fmt(r['predictor_period_sim_s'], 2)} |")
+    return "\n".join(lines)
+
+
+def _sim2sim(args: argparse.Namespace) -> int:
+    from woi.sim import render  # noqa: F401, PLC0415 — picks the GL backend before mujoco renders
+
+    import torch  # noqa: PLC0415
+
+    from woi.deploy.sim2sim import Sim2SimConfig, build_sim2sim  # noqa: PLC0415
+
+    torch.set_num_threads(args.threads)   # batch-1 inference: more threads only add hand-over time
+    checkpoint = _checkpoint(args.checkpoint)
+    cfg = Sim2SimConfig(scenario=args.scenario, episodes=args.episodes, physics=args.physics, seed=args.seed,
+                        realtime=args.realtime, command=tuple(args.command))
+    rows, loops = [], {}
+    for k, name in enumerate(args.predictor):
+        sim = build_sim2sim(str(checkpoint), cfg, predictor=name, backend=args.backend,
+                            predictor_checkpoint=args.predictor_checkpoint,
+                            tracking_size=args.size if args.mp4 and k == 0 else None)
+        try:
+            if args.mp4 and k == 0:
+                from woi.play import EpisodeVideo  # noqa: PLC0415
+
+                video = EpisodeVideo(args.mp4, sim.spec.control_dt, fps=args.fps, egocentric=True)
+                try:
+                    sim.run_episode(0, on_tick=video)
+                finally:
+                    video.close()
+                print(f"wrote {args.mp4} (episode 0 with the {name} predictor)")
+            result = sim.run(progress=not args.quiet)
+        finally:
+            sim.close()
+        rows.append(result.summary())
+        loops[name] = result.loop
+    print(summary_table(rows))
+    print(cfg.thresholds.describe())
+    if args.realtime:
+        for name, rep in loops.items():
+            j = rep.get("jitter", {})
+            print(f"{name}: last episode {rep['ticks']} ticks, {rep['overruns']} late, {rep['skipped']} skipped, "
+                  f"jitter p99 {1e3 * j.get('p99', math.nan):.2f} ms, step {rep['compute_ms_mean']:.2f} ms mean")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"config": {"checkpoint": str(checkpoint), "backend": args.backend,
+                                                          **{k: v for k, v in vars(cfg).items() if k != "thresholds"}},
+                                               "thresholds": cfg.thresholds.to_dict(), "results": rows,
+                                               "loops": loops}, indent=2, default=str))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _real(args: argparse.Namespace) -> int:
+    from woi.deploy.real import RealConfig, run_real  # noqa: PLC0415
+    from woi.deploy.runtime import load_runtime_policy  # noqa: PLC0415
+
+    checkpoint = _checkpoint(args.checkpoint)
+    spec, policy = load_runtime_policy(checkpoint, args.backend)
+    cfg = RealConfig(interface=args.interface, domain_id=args.domain_id, command_source=args.command_source,
+                     command=tuple(args.command), hold_s=args.hold, max_seconds=args.max_seconds,
+                     fixed_mu=args.mu, ramp_s=args.ramp, zero_torque_s=args.zero_torque)
+    predictor = None
+    if args.mu is None:
+        from woi.perception.base import make_predictor  # noqa: PLC0415
+
+        kwargs = {"checkpoint": args.predictor_checkpoint} if args.predictor_checkpoint else {}
+        predictor = make_predictor(args.predictor, **kwargs)
+        if not args.camera:
+            print("warning: no --camera: the predictor gets no frames and μ_pred falls back to the service's "
+                  "safe value (assume ice)", file=sys.stderr)
+    report = run_real(spec, policy, cfg, predictor=predictor, camera=args.camera)
+    p = report.policy
+    print(f"start sequence: {report.start_ticks} ticks; safety: {report.safety_mode} {report.safety_reason}")
+    if p is not None:
+        print(f"policy: {p.ticks} ticks, {p.overruns} late, {p.skipped} skipped, step {p.compute_ms_mean:.2f} ms "
+              f"mean / {p.compute_ms_p99:.2f} ms p99, μ_pred status {p.mu_status}")
+    print(f"bridge: {report.bridge}")
+    return 0
+
+
+def register(sub) -> None:
+    d = sub.add_parser("deploy", help="the on-robot runtime: sim2sim in MuJoCo or the real G1")
+    dsub = d.add_subparsers(dest="deploy_command", metavar="TARGET")
+
+    s = dsub.add_parser("sim2sim", help="camera-in-the-loop MuJoCo: policy + 1 Hz friction predictor")
+    s.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT), help="training .pt or exported .onnx")
+    s.add_argument("--predictor", nargs="+", choices=("cnn", "oracle"), default=["cnn", "oracle"],
+                   help="one or more predictors, compared side by side (default: cnn oracle)")
+    s.add_argument("--predictor-checkpoint", default=None, help="cnn predictor folder (default: the shipped one)")
+    s.add_argument("--episodes", type=int, default=20)
+    s.add_argument("--scenario", default="1.0->0.1")
+    s.add_argument("--physics", choices=("full", "policy"), default="full",
+                   help="full: full collision, dt 0.005×4 (default); policy: the policy's training physics")
+    s.add_argument("--backend", choices=("torch", "onnx"), default="torch")
+    s.add_argument("--command", type=float, nargs=3, default=[1.0, 0.0, 0.0], metavar=("VX", "VY", "WZ"))
+    s.add_argument("--realtime", action="store_true", help="hold 50 Hz on the wall clock, predictor in its thread")
+    s.add_argument("--mp4", default=None, help="also render episode 0 of the first predictor to this file")
+    s.add_argument("--fps", type=float, default=25.0)
+    s.add_argument("--size", type=lambda t: tuple(int(v) for v in t.split("x"))[::-1], default=(360, 480),
+                   help="video WIDTHxHEIGHT (default 480x360)")
+    s.add_argument("--json", default=None, help="write the results here")
+    s.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_sim2sim)
+
+    r = dsub.add_parser("real", help="the policy on a real G1 over unitree_sdk2py DDS, behind the safety layer")
+    r.add_argument("--interface", required=True, help="network interface wired to the robot (e.g. enp3s0)")
+    r.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT), help="training .pt or exported .onnx")
+    r.add_argument("--backend", choices=("torch", "onnx"), default="onnx")
+    r.add_argument("--domain-id", type=int, default=0)
+    r.add_argument("--command-source", choices=("gamepad", "fixed"), default="gamepad")
+    r.add_argument("--command", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar=("VX", "VY", "WZ"),
+                   help="the fixed command (command-source fixed)")
+    r.add_argument("--camera", default=None, help="camera device or video file for the predictor, e.g. /dev/video4")
+    r.add_argument("--predictor", choices=("cnn", "qwen_lora"), default="cnn")
+    r.add_argument("--predictor-checkpoint", default=None)
+    r.add_argument("--mu", type=float, default=None, help="fixed μ_pred instead of a predictor (gantry tests)")
+    r.add_argument("--zero-torque", type=float, default=1.0, help="s limp before the ramp")
+    r.add_argument("--ramp", type=float, default=2.0, help="s ramp to the default pose")
+    r.add_argument("--hold", type=float, default=None, help="s to hold the pose (default: until `start`)")
+    r.add_argument("--max-seconds", type=float, default=None, help="stop the policy after this long")
+    r.set_defaults(func=_real)
+
+    d.set_defaults(func=lambda args: (d.print_help(), 2)[1])
