@@ -79,3 +79,25 @@ def test_render_failure_names_the_missing_package(monkeypatch):
     assert render.gl_backend() in str(info.value)
     with pytest.raises(render.RenderError, match="offscreen buffer"):
         render.Renderer(model, 4000, 32)
+
+
+def test_rendering_works_when_mujoco_was_imported_first_without_mujoco_gl():
+    """`woi` imports other subcommand modules (which import mujoco) before this one."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")}
+    code = (
+        "import mujoco\n"
+        "from woi.sim.render import Renderer, gl_backend\n"
+        "m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><light pos=\"0 0 3\"/>"
+        "<geom size=\"1 1 .1\" type=\"plane\" rgba=\"1 0 0 1\"/></worldbody></mujoco>')\n"
+        "d = mujoco.MjData(m); mujoco.mj_forward(m, d)\n"
+        "r = Renderer(m, 16, 16); img = r.render(d); r.close()\n"
+        "print(gl_backend(), int(img[..., 0].mean() > img[..., 2].mean()))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    backend, red = out.stdout.split()[-2:]
+    assert backend in ("egl", "osmesa") and red == "1"

@@ -46,6 +46,35 @@ def gl_backend() -> str:
         return os.environ.get("MUJOCO_GL", "glfw") or "glfw"
 
 
+def ensure_headless_backend() -> str:
+    """Make offscreen rendering work even when mujoco was imported before this module without
+    MUJOCO_GL (e.g. by another `woi` subcommand module): mujoco then chose glfw, which needs a
+    display. On a display-less machine the classic renderer's GLContext is switched to EGL (or
+    OSMesa) — mujoco.Renderer looks the class up at construction time, so this takes effect.
+    Returns the backend in use."""
+    backend = gl_backend()
+    if backend != "glfw" or os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return backend
+    choice = _pick_backend()
+    try:
+        if choice == "egl":
+            from mujoco.egl import GLContext
+        else:
+            from mujoco.osmesa import GLContext
+    except Exception as err:  # ImportError, or PyOpenGL already bound to another platform
+        raise RenderError(
+            f"no display and mujoco was imported with the glfw backend; switching to {choice} failed "
+            f"({type(err).__name__}: {err}). Export MUJOCO_GL={choice} before starting Python and make sure "
+            f"`{_APT[choice]}` is installed."
+        ) from err
+    from mujoco.rendering.classic import gl_context
+
+    gl_context.GLContext = GLContext
+    gl_context._MUJOCO_GL = choice
+    os.environ["MUJOCO_GL"] = choice
+    return choice
+
+
 class Renderer:
     """A small wrapper over `mujoco.Renderer`: RGB uint8 frames from a named or free camera, texture
     re-upload after editing `model.tex_data`, and explicit close (EGL contexts released at
@@ -58,7 +87,7 @@ class Renderer:
                 f"{model.vis.global_.offheight}×{model.vis.global_.offwidth}; raise <visual><global "
                 "offwidth/offheight>"
             )
-        backend = gl_backend()
+        backend = ensure_headless_backend()
         try:
             self._r = mujoco.Renderer(model, height=height, width=width)
         except Exception as err:  # the GL libraries report failures in many exception types
