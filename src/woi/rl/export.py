@@ -44,6 +44,7 @@ class DeployActor(nn.Module):
     def __init__(self, actor: nn.Module):
         super().__init__()
         self.core = actor.as_onnx().eval()
+        self.core.requires_grad_(False)    # inference only: the traced module returns plain tensors
         self.groups = list(self.core.input_names)
         est = getattr(self.core.actor, "estimator", None)
         self.has_mu_est = bool(getattr(self.core.actor, "use_estimator", False)) and est is not None

@@ -37,6 +37,11 @@ class AuxiliaryPPO(PPO):
                 loss, metrics = self.actor.auxiliary_loss(batch)
                 self.aux_optimizer.zero_grad()
                 loss.backward()
+                if self.is_multi_gpu:   # average the auxiliary gradients over ranks, as PPO's
+                    for p in self.actor.auxiliary_parameters():
+                        if p.grad is not None:
+                            torch.distributed.all_reduce(p.grad)
+                            p.grad /= self.gpu_world_size
                 torch.nn.utils.clip_grad_norm_(self.actor.auxiliary_parameters(), self.max_grad_norm)
                 self.aux_optimizer.step()
                 for k, v in metrics.items():

@@ -6,6 +6,10 @@ physics and on all cores for the update (woi.utils.threads), checkpoints written
 the counters and RNG states needed to resume exactly, a tqdm bar with reward / episode length /
 estimator MSE / steps-per-second, and the run directory layout (config.json, git revision,
 TensorBoard events, checkpoints/).
+
+Distributed: run the same command under `torchrun --nproc_per_node=K`; each rank steps its own envs
+(seed + rank), rsl_rl's PPO all-reduces the gradients (gloo on CPU, NCCL on GPU), and rank 0 alone
+writes logs and checkpoints.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import time
 from pathlib import Path
 
 import torch
+import torch.distributed as dist
 from tqdm import tqdm
 
 from woi.configs.presets import Experiment
@@ -42,27 +47,44 @@ def experiment_dict(exp: Experiment) -> dict:
     return dataclasses.asdict(exp)
 
 
+def distributed_setup(device: str) -> dict | None:
+    """rsl_rl's multi-GPU config from torchrun's environment (None for a single process)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return None
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+    return {"global_rank": dist.get_rank(), "local_rank": int(os.environ.get("LOCAL_RANK", "0")),
+            "world_size": world}
+
+
 class Trainer:
-    def __init__(self, exp: Experiment, run_dir: str | os.PathLike, resume: bool = False, quiet: bool = False):
+    def __init__(self, exp: Experiment, run_dir: str | os.PathLike, resume: bool = False, quiet: bool = False,
+                 device: str = "cpu"):
         exp.train.validate()
         self.exp = exp
         self.run_dir = Path(run_dir)
         self.ckpt_dir = self.run_dir / "checkpoints"
-        self.quiet = quiet
-        torch.manual_seed(exp.train.seed)
-        exp.env.seed = exp.train.seed
+        self.multi_gpu = distributed_setup(device)
+        self.rank = self.multi_gpu["global_rank"] if self.multi_gpu else 0
+        self.is_main = self.rank == 0
+        self.quiet = quiet or not self.is_main
+        torch.manual_seed(exp.train.seed + self.rank)
+        exp.env.seed = exp.train.seed + self.rank
         self.env = LocomotionEnv(exp.env)
         obs = self.env.get_observations()
         self.rsl_cfg = exp.train.rsl_rl_dict(list(obs.keys()))
         self.obs_shapes = {k: list(v.shape[1:]) for k, v in obs.items()}
-        self.alg: AuxiliaryPPO = AuxiliaryPPO.construct_algorithm(obs, self.env, json.loads(json.dumps(self.rsl_cfg)), "cpu")
+        alg_cfg = json.loads(json.dumps(self.rsl_cfg))
+        alg_cfg["multi_gpu"] = self.multi_gpu
+        self.alg: AuxiliaryPPO = AuxiliaryPPO.construct_algorithm(obs, self.env, alg_cfg, device)
         self.iteration = 0
         self.env_steps = 0
         self.wall_seconds = 0.0
         self.history: list[dict] = []     # one row per iteration: the training curve
         if resume:
             self._resume()
-        else:
+        elif self.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             self.ckpt_dir.mkdir(exist_ok=True)
             meta = {"experiment": experiment_dict(exp), "git": git_revision(), "obs_shapes": self.obs_shapes}
@@ -88,7 +110,9 @@ class Trainer:
             "rng": {"torch": torch.get_rng_state(), "env": self.env.gen.get_state()},
         }
 
-    def save(self, name: str | None = None) -> Path:
+    def save(self, name: str | None = None) -> Path | None:
+        if not self.is_main:
+            return None
         path = self.ckpt_dir / (name or f"model_{self.iteration:05d}.pt")
         state = self.state_dict()
         save_checkpoint(state, path)
@@ -114,7 +138,7 @@ class Trainer:
         save_interval and at the end."""
         from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415 — slow import
         tc, env, alg = self.exp.train, self.env, self.alg
-        if self.writer is None:
+        if self.writer is None and self.is_main:
             if tc.logger == "wandb":
                 import wandb  # noqa: PLC0415 — optional
                 wandb.init(project="woi", name=self.run_dir.name, config=experiment_dict(self.exp),
@@ -122,6 +146,8 @@ class Trainer:
             self.writer = SummaryWriter(str(self.run_dir))
         update_threads = tc.update_threads or all_cores()
         alg.train_mode()
+        if self.multi_gpu:
+            alg.broadcast_parameters()
         if self.iteration == 0:
             # Spread the first episodes' ends over the episode length so resets don't come in waves.
             env.episode_length_buf = torch.randint_like(env.episode_length_buf, high=env.max_episode_length)
@@ -173,7 +199,7 @@ class Trainer:
             }
             self.history.append(row)
             for k, v in row.items():
-                if k != "iteration":
+                if k != "iteration" and self.writer is not None:
                     self.writer.add_scalar(k if "/" in k else f"Train/{k}", v, self.iteration)
             bar.set_postfix(rew=f"{row['mean_reward']:.2f}", len=f"{row['mean_episode_length']:.0f}",
                             est=f"{losses.get('estimator_mse', float('nan')):.4f}",
@@ -183,5 +209,6 @@ class Trainer:
             if time_limit_s is not None and time.time() - t_start > time_limit_s:
                 break
         self.save()
-        self.writer.flush()
+        if self.writer is not None:
+            self.writer.flush()
         return self.history
