@@ -9,6 +9,7 @@ from pathlib import Path
 
 from woi.eval.config import EvalConfig
 from woi.eval.paper_numbers import canonical_method
+from woi.rl.checkpoint import SHIPPED_POLICY
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -56,7 +57,8 @@ def _eval(args: argparse.Namespace) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("eval", help="the paper's scenario suite → Table 2/3-style tables and plots")
-    p.add_argument("checkpoints", nargs="+", help="checkpoint files (or run directories)")
+    p.add_argument("checkpoints", nargs="*", default=[str(SHIPPED_POLICY)],
+                   help=f"checkpoint files or run directories (default: the shipped {SHIPPED_POLICY.name})")
     p.add_argument("--out", default="results", help="output folder (results_*.json there are merged)")
     p.add_argument("--num-envs", type=int, default=100, help="episodes simulated in parallel")
     p.add_argument("--preset", choices=("cpu", "paper"), default=None,

@@ -10,6 +10,8 @@ from pathlib import Path
 import torch
 
 CHECKPOINT_VERSION = 1
+# The policy shipped with the package (cpu preset, WoI), trained on the project's 2-core machine.
+SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "checkpoints" / "cpu_woi.pt"
 
 
 def save_checkpoint(state: dict, path: str | os.PathLike) -> None:
