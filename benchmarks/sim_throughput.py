@@ -114,11 +114,11 @@ def run_limit(backend: MujocoCpuBackend, snap: Snapshot, pool: mujoco.rollout.Ro
     control = np.ascontiguousarray(np.repeat(snap.controls, dec, axis=1))
     out_state = np.zeros((n, k * dec, snap.state.shape[1]))
     out_sens = np.zeros((n, k * dec, backend.base_model.nsensordata))
-    start = time.perf_counter()
+    start, cpu0 = time.perf_counter(), time.process_time()
     pool.rollout(backend.models, backend.datas, snap.state.copy(), control, skip_checks=True,
                  nstep=k * dec, state=out_state, sensordata=out_sens)
-    elapsed = time.perf_counter() - start
-    return n * k / elapsed, out_state[:, -1]
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu0
+    return n * k / elapsed, out_state[:, -1], n * k / cpu
 
 
 def run_backend(backend: MujocoCpuBackend, snap: Snapshot):
@@ -129,11 +129,11 @@ def run_backend(backend: MujocoCpuBackend, snap: Snapshot):
     backend._unstable[:] = False
     controls = torch.as_tensor(snap.controls)
     n, k, _ = snap.controls.shape
-    start = time.perf_counter()
+    start, cpu0 = time.perf_counter(), time.process_time()
     for j in range(k):
         state = backend.step(controls[:, j])
-    elapsed = time.perf_counter() - start
-    return n * k / elapsed, backend._state.copy(), state
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu0
+    return n * k / elapsed, backend._state.copy(), state, n * k / cpu
 
 
 def run_threadpool(backend: MujocoCpuBackend, snap: Snapshot, nthread: int) -> float:
@@ -178,14 +178,16 @@ def measure(cfg: scene.SceneConfig, n: int, bench: BenchConfig, chunk_size: int 
     k = window_steps(cfg, bench)
     snap = make_snapshot(backend, bench, k, bench.seed)
     pool = mujoco.rollout.Rollout(nthread=bench.nthread)
-    limits, rates = [], []
+    limits, rates, cpu_limits, cpu_rates = [], [], [], []
     final_a = final_b = None
     for _ in range(bench.repeats):
-        rate, final_a = run_limit(backend, snap, pool)
+        rate, final_a, per_cpu = run_limit(backend, snap, pool)
         limits.append(rate)
+        cpu_limits.append(per_cpu)
         if with_backend:
-            rate, final_b, last = run_backend(backend, snap)
+            rate, final_b, last, per_cpu = run_backend(backend, snap)
             rates.append(rate)
+            cpu_rates.append(per_cpu)
     pool.close()
     up = float((final_a[:, 1 + 2] > stepping.SteppingConfig().fall_height).mean())   # qpos z of the base
     result = {
@@ -205,6 +207,10 @@ def measure(cfg: scene.SceneConfig, n: int, bench: BenchConfig, chunk_size: int 
                        "ratio": round(max(rates) / max(limits), 3),
                        # (a) and (b) alternate, so each pair saw about the same load from other processes
                        "ratio_median_of_pairs": round(statistics.median(b / a for a, b in zip(limits, rates)), 3),
+                       # per CPU-second of this process (all threads): insensitive to other processes'
+                       # load, but blind to threads idling while Python runs, so an upper bound
+                       "cpu_time_ratio_median_of_pairs": round(statistics.median(
+                           b / a for a, b in zip(cpu_limits, cpu_rates)), 3),
                        "final_qpos_diff_median": float(f"{np.median(dq):.2g}"),
                        "final_qpos_diff_max": float(f"{dq.max():.2g}"),
                        "unstable_envs": int(last.unstable.sum())})
@@ -270,8 +276,9 @@ def main(argv: list[str] | None = None) -> int:
         for pr in bench.presets:
             for cs in tqdm(bench.chunk_sizes, desc=f"chunk sizes {pr}", file=sys.stderr):
                 r = measure(scene.scene_config(pr), 256, bench, chunk_size=cs)
-                sweep.setdefault(pr, []).append({k: r[k] for k in ("chunk_size", "limit_steps_per_s",
-                                                                    "backend_steps_per_s", "ratio")})
+                sweep.setdefault(pr, []).append({k: r[k] for k in (
+                    "chunk_size", "limit_steps_per_s", "backend_steps_per_s", "ratio", "ratio_median_of_pairs",
+                    "cpu_time_ratio_median_of_pairs")})
         out["chunk_size_sweep_256_envs"] = sweep
 
     if not args.no_threadpool:
@@ -285,6 +292,7 @@ def main(argv: list[str] | None = None) -> int:
             for _ in range(bench.repeats):      # alternate, so each pair sees about the same load
                 limits.append(run_limit(backend, snap, pool)[0])
                 rates.append(run_threadpool(backend, snap, bench.nthread))
+            # (wall time only: the pool's threads wait on the GIL between mj_step calls, which CPU time hides)
             pool.close()
             backend.close()
             tp[pr] = {"envs": bench.threadpool_envs, "threadpool_steps_per_s": round(max(rates)),
@@ -299,15 +307,21 @@ def main(argv: list[str] | None = None) -> int:
                "variants": {}}
         for name, change in tqdm(FIDELITY_VARIANTS.items(), desc="fidelity trades", file=sys.stderr):
             var = _limit_setup(scene.with_overrides(scene.CPU_SCENE, **change), n, bench)
-            base_rates, var_rates = [], []
+            base_rates, var_rates, base_cpu, var_cpu = [], [], [], []
             for _ in range(bench.repeats):      # alternate preset and variant: pairs share the load
-                base_rates.append(run_limit(*base)[0])
-                var_rates.append(run_limit(*var)[0])
+                rate, _, per_cpu = run_limit(*base)
+                base_rates.append(rate)
+                base_cpu.append(per_cpu)
+                rate, _, per_cpu = run_limit(*var)
+                var_rates.append(rate)
+                var_cpu.append(per_cpu)
             fid["variants"][name] = {
                 "change": change, "limit_steps_per_s": round(max(var_rates)),
                 "cpu_preset_limit_steps_per_s": round(max(base_rates)),
                 "contacts_per_env": round(contacts_per_env(var[0], var[1]), 1),
-                "speedup_of_the_trade": round(statistics.median(b / v for b, v in zip(base_rates, var_rates)), 2)}
+                "speedup_of_the_trade": round(statistics.median(b / v for b, v in zip(base_rates, var_rates)), 2),
+                # the same per CPU-second: both sides keep all threads busy, so this is the load-robust figure
+                "speedup_cpu_time": round(statistics.median(b / v for b, v in zip(base_cpu, var_cpu)), 2)}
             var[0].close()
             var[2].close()
         base[0].close()
