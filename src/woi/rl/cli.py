@@ -30,6 +30,7 @@ def _train(args: argparse.Namespace) -> int:
     trainer = Trainer(exp, run_dir, resume=args.resume)
     print(f"run dir: {run_dir}  (iteration {trainer.iteration}, {trainer.env_steps} env steps so far)")
     trainer.learn(args.iterations, time_limit_s=args.time_limit * 60 if args.time_limit else None)
+    trainer.close()
     last = trainer.history[-1] if trainer.history else {}
     print(f"done: iteration {trainer.iteration}, {trainer.env_steps} env steps, "
           f"{trainer.wall_seconds / 3600:.2f} h, mean reward {last.get('mean_reward', float('nan')):.3f}")

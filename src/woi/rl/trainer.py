@@ -58,6 +58,34 @@ def distributed_setup(device: str) -> dict | None:
             "world_size": world}
 
 
+def sync_normalizers(modules, world_size: int) -> None:
+    """Average the running observation statistics over ranks (rsl_rl all-reduces gradients but each
+    rank's EmpiricalNormalization only sees its own envs, so without this the ranks' policies drift
+    apart and rank 0's checkpoint holds rank 0's statistics only). Counts stay local: every rank has
+    the same count, so the next local updates averaged again equal one update on all ranks' data."""
+    from rsl_rl.modules import EmpiricalNormalization  # noqa: PLC0415
+    for module in modules:
+        for norm in module.modules():
+            if not isinstance(norm, EmpiricalNormalization):
+                continue
+            mean = norm._mean.clone()
+            dist.all_reduce(mean)
+            mean /= world_size
+            # pooled variance of equal-count groups: mean of (var_i + (mean_i - mean)^2)
+            var = norm._var + (norm._mean - mean) ** 2
+            dist.all_reduce(var)
+            var /= world_size
+            norm._mean.copy_(mean)
+            norm._var.copy_(var)
+            norm._std.copy_(var.sqrt())
+
+
+def params_checksum(module: torch.nn.Module) -> float:
+    """A float summary of every parameter and buffer (equal across ranks iff they are in sync)."""
+    return float(sum((t.double() * (1 + i % 7)).sum() for i, t in enumerate(module.state_dict().values())
+                     if t.is_floating_point()))
+
+
 class Trainer:
     def __init__(self, exp: Experiment, run_dir: str | os.PathLike, resume: bool = False, quiet: bool = False,
                  device: str = "cpu"):
@@ -66,6 +94,7 @@ class Trainer:
         self.run_dir = Path(run_dir)
         self.ckpt_dir = self.run_dir / "checkpoints"
         self.multi_gpu = distributed_setup(device)
+        self.device = device
         self.rank = self.multi_gpu["global_rank"] if self.multi_gpu else 0
         self.is_main = self.rank == 0
         self.quiet = quiet or not self.is_main
@@ -182,6 +211,9 @@ class Trainer:
             t1 = time.time()
             with torch_threads(update_threads):
                 losses = alg.update()
+            if self.multi_gpu:
+                with torch.inference_mode():   # the statistics are inference tensors (updated while acting)
+                    sync_normalizers([alg.actor, alg.critic], self.multi_gpu["world_size"])
             t2 = time.time()
 
             steps = tc.num_steps_per_env * env.num_envs
@@ -206,9 +238,28 @@ class Trainer:
                             sps=f"{row['steps_per_s']:.0f}")
             if self.iteration % tc.save_interval == 0:
                 self.save()
-            if time_limit_s is not None and time.time() - t_start > time_limit_s:
+            stop = time_limit_s is not None and time.time() - t_start > time_limit_s
+            if self.multi_gpu:   # rank 0's clock decides, or a rank left behind waits forever in all_reduce
+                flag = torch.tensor([int(stop)], device=self.device)
+                dist.broadcast(flag, src=0)
+                stop = bool(flag.item())
+            if stop:
                 break
         self.save()
         if self.writer is not None:
             self.writer.flush()
+        dump_dir = os.environ.get("WOI_RANK_DUMP_DIR")
+        if dump_dir:   # test hook: every rank's view of the policy, to check that ranks stayed in sync
+            Path(dump_dir).mkdir(parents=True, exist_ok=True)
+            actor, critic = getattr(alg, "_raw_actor", alg.actor), getattr(alg, "_raw_critic", alg.critic)
+            torch.save({"rank": self.rank, "iteration": self.iteration, "actor": actor.state_dict(),
+                        "critic": critic.state_dict(), "actor_checksum": params_checksum(actor)},
+                       Path(dump_dir) / f"rank{self.rank}.pt")
         return self.history
+
+    def close(self) -> None:
+        """Close the env and leave the process group (a clean exit under torchrun)."""
+        self.env.close()
+        if self.multi_gpu and dist.is_initialized():
+            dist.barrier()
+            dist.destroy_process_group()
