@@ -55,7 +55,7 @@ def _reset(backend, ids=None):
 @pytest.fixture(scope="module")
 def pair():
     native = MujocoCpuBackend(CFG, N, nthread=1)
-    warp = MujocoWarpBackend(CFG, N, device="cpu")
+    warp = MujocoWarpBackend(CFG, N, device="cpu", sim_device="cpu")
     yield native, warp
     native.close()
     warp.close()
@@ -76,11 +76,27 @@ def _err(a, b, rows):
 
 
 def test_factory_builds_warp_backend_on_cpu():
-    b = make_backend(CFG, 2, "mujoco_warp", device="cpu", nthread=3)
+    b = make_backend(CFG, 2, "mujoco_warp", device="cpu", sim_device="cpu", nthread=3)
     assert isinstance(b, MujocoWarpBackend) and b.num_envs == 2 and b.num_joints == len(CFG.actuated_joints)
     s = b.state()
     assert s.joint_pos.shape == (2, b.num_joints) and s.foot_force.shape == (2, 2, 3)
     assert s.joint_pos.device.type == "cpu" and s.joint_pos.dtype == torch.float32
+
+
+def test_state_copied_to_another_device_is_the_same(fresh):
+    """A CPU env on a GPU machine gets the state through one packed copy; here both devices are the
+    CPU, so force that path and compare it with the zero-copy one."""
+    _, warp = fresh
+    warp.step(torch.tensor(CFG.default_joint_pos(), dtype=torch.float32).repeat(N, 1))
+    direct = warp.state()
+    warp._pack_state = True
+    try:
+        packed = warp.state()
+    finally:
+        warp._pack_state = False
+    for f, v in vars(direct).items():
+        assert getattr(packed, f).dtype == v.dtype and getattr(packed, f).shape == v.shape, f
+        assert torch.equal(getattr(packed, f), v), f
 
 
 def test_initial_state_matches(fresh):
@@ -174,7 +190,7 @@ def test_nan_targets_flag_unstable_and_hold_state(fresh):
 
 
 def test_bad_inputs_name_the_value():
-    b = MujocoWarpBackend(CFG, 1, device="cpu")
+    b = MujocoWarpBackend(CFG, 1, device="cpu", sim_device="cpu")
     with pytest.raises(ValueError, match="friction μ"):
         b.set_friction(torch.tensor([0]), torch.full((1, b.num_tiles), 3.0))
     with pytest.raises(ValueError, match="tiles per env"):
@@ -188,4 +204,4 @@ def test_bad_inputs_name_the_value():
 def test_missing_warp_gives_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "mujoco_warp", None)   # makes `import mujoco_warp` raise ImportError
     with pytest.raises(ImportError, match="warp-lang and mujoco-warp"):
-        MujocoWarpBackend(CFG, 1, device="cpu")
+        MujocoWarpBackend(CFG, 1, device="cpu", sim_device="cpu")

@@ -37,7 +37,7 @@ class LocomotionEnv(VecEnv):
         self.num_envs = cfg.num_envs
         self.gen = torch.Generator().manual_seed(cfg.seed)
         torch.manual_seed(cfg.seed)
-        self.sim = make_backend(cfg.scene, cfg.num_envs, backend, nthread=cfg.nthread)
+        self.sim = make_backend(cfg.scene, cfg.num_envs, backend, nthread=cfg.nthread, device=self.device)
         self.dt = cfg.scene.control_dt
         self.num_actions = self.sim.num_joints
         self.max_episode_length = int(math.ceil(cfg.terminations.episode_length_s / self.dt))

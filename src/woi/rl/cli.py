@@ -27,7 +27,7 @@ def _train(args: argparse.Namespace) -> int:
         raise SystemExit(f"--resume: no checkpoint at {run_dir / 'checkpoints' / 'latest.pt'}")
     if not args.resume and (run_dir / "checkpoints" / "latest.pt").exists():
         raise SystemExit(f"{run_dir} already holds a run; pass --resume to continue it or choose --run-dir")
-    trainer = Trainer(exp, run_dir, resume=args.resume)
+    trainer = Trainer(exp, run_dir, resume=args.resume, backend=args.backend)
     print(f"run dir: {run_dir}  (iteration {trainer.iteration}, {trainer.env_steps} env steps so far)")
     trainer.learn(args.iterations, time_limit_s=args.time_limit * 60 if args.time_limit else None)
     trainer.close()
@@ -59,6 +59,8 @@ def register(sub) -> None:
     p.add_argument("--run-dir", default=None, help="default runs/<preset>_<method>_s<seed>")
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
     p.add_argument("--logger", choices=("tensorboard", "wandb"), default="tensorboard")
+    p.add_argument("--backend", choices=("mujoco_cpu", "mujoco_warp"), default="mujoco_cpu",
+                   help="physics: native MuJoCo on CPU threads, or MuJoCo Warp (on the GPU when there is one)")
     p.set_defaults(func=_train)
 
     e = sub.add_parser("export", help="ONNX + TorchScript export of a policy checkpoint for deployment")

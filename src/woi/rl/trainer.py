@@ -88,7 +88,7 @@ def params_checksum(module: torch.nn.Module) -> float:
 
 class Trainer:
     def __init__(self, exp: Experiment, run_dir: str | os.PathLike, resume: bool = False, quiet: bool = False,
-                 device: str = "cpu"):
+                 device: str = "cpu", backend: str = "mujoco_cpu"):
         exp.train.validate()
         self.exp = exp
         self.run_dir = Path(run_dir)
@@ -100,7 +100,7 @@ class Trainer:
         self.quiet = quiet or not self.is_main
         torch.manual_seed(exp.train.seed + self.rank)
         exp.env.seed = exp.train.seed + self.rank
-        self.env = LocomotionEnv(exp.env)
+        self.env = LocomotionEnv(exp.env, backend=backend)
         obs = self.env.get_observations()
         self.rsl_cfg = exp.train.rsl_rl_dict(list(obs.keys()))
         self.obs_shapes = {k: list(v.shape[1:]) for k, v in obs.items()}

@@ -46,6 +46,8 @@ def _import_warp():
         raise ImportError(
             "the 'mujoco_warp' backend needs the warp-lang and mujoco-warp packages "
             f"(tested: warp-lang 1.19.0, mujoco-warp 3.11.0; `pip install mujoco-warp`): {e}") from e
+    # Warp prints a line per module it loads or compiles (hundreds for mujoco_warp); keep logs readable.
+    wp.config.quiet = True
     return wp, mjw
 
 
@@ -70,10 +72,23 @@ def default_device() -> str:
     return "cuda:0" if torch.cuda.is_available() else "cpu"
 
 
+def _torch_device(device: str | torch.device) -> torch.device:
+    d = torch.device(device)
+    if d.type not in ("cpu", "cuda"):
+        raise ValueError(f"device must be 'cpu' or 'cuda[:k]', got {str(device)!r}")
+    if d.type == "cuda" and d.index is None:
+        d = torch.device("cuda", torch.cuda.current_device())
+    return d
+
+
 class MujocoWarpBackend(Backend):
     def __init__(self, cfg: SceneConfig, num_envs: int, device: str | torch.device | None = None,
-                 warp_cfg: WarpConfig | None = None, nthread: int | None = None) -> None:
-        """`device`: "cpu" (Warp's CPU device) or "cuda[:k]"; default CUDA when torch sees one.
+                 sim_device: str | torch.device | None = None, warp_cfg: WarpConfig | None = None,
+                 nthread: int | None = None) -> None:
+        """`sim_device`: where Warp steps, "cpu" (Warp's CPU device) or "cuda[:k]"; default CUDA when
+        torch sees one. `device`: where the SimState tensors live and inputs are read, as for the native
+        backend; default `sim_device`, which makes the state zero-copy views. A CPU-resident env on a
+        GPU machine passes device="cpu" and pays one device-to-host copy of the state per step.
         `nthread` is accepted for the env's factory call and ignored (Warp schedules its own threads)."""
         del nthread
         if num_envs < 1:
@@ -83,13 +98,12 @@ class MujocoWarpBackend(Backend):
         self.cfg = cfg
         self.warp_cfg = warp_cfg or WarpConfig()
         self.num_envs = num_envs
-        self.device = torch.device(device or default_device())
-        if self.device.type == "cuda" and self.device.index is None:
-            self.device = torch.device("cuda", torch.cuda.current_device())
-        if self.device.type not in ("cpu", "cuda"):
-            raise ValueError(f"device must be 'cpu' or 'cuda[:k]', got {device!r}")
+        self.sim_device = _torch_device(sim_device or default_device())
+        self.device = _torch_device(device or self.sim_device)
+        self._dev = self.sim_device     # where every internal tensor lives
+        self._pack_state = self.device != self._dev
         wp.init()
-        self.wp_device = wp.get_device(str(self.device))
+        self.wp_device = wp.get_device(str(self.sim_device))
 
         self.base_model = scene.build_model(cfg, visual=False)
         m = self.base_model
@@ -112,7 +126,7 @@ class MujocoWarpBackend(Backend):
         specs = [g1.joint_spec(j, cfg.gains) for j in self.joint_names]
         self.effort_limit = np.array([s.effort_limit for s in specs])
         self.joint_range = m.jnt_range[[m.joint(j).id for j in self.joint_names]].copy()
-        tt = lambda x, dtype=torch.float32: torch.as_tensor(np.asarray(x), dtype=dtype, device=self.device)  # noqa: E731
+        tt = lambda x, dtype=torch.float32: torch.as_tensor(np.asarray(x), dtype=dtype, device=self._dev)  # noqa: E731
         self.nominal_kp = tt([s.kp for s in specs])
         self.nominal_kd = tt([s.kd for s in specs])
         self._effort = tt(self.effort_limit)
@@ -147,15 +161,15 @@ class MujocoWarpBackend(Backend):
 
         # The last good state (what unstable envs fall back to) and the PD targets being held.
         self._targets = tt(cfg.default_joint_pos()).repeat(num_envs, 1)
-        self._unstable = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
+        self._unstable = torch.zeros(num_envs, dtype=torch.bool, device=self._dev)
         self._sens = self._sensordata.clone()
 
         self._stream = None
-        if self.device.type == "cuda":
+        if self._dev.type == "cuda":
             self._stream = torch.cuda.ExternalStream(wp.get_stream(self.wp_device).cuda_stream,
-                                                     device=self.device)
+                                                     device=self._dev)
         self._graph = None
-        if self.device.type == "cuda" and self.warp_cfg.cuda_graph and wp.is_mempool_enabled(self.wp_device):
+        if self._dev.type == "cuda" and self.warp_cfg.cuda_graph and wp.is_mempool_enabled(self.wp_device):
             self._capture_graph()
 
     # ------------------------------------------------------------------ warp plumbing
@@ -167,7 +181,7 @@ class MujocoWarpBackend(Backend):
             with self._wp.ScopedDevice(self.wp_device):
                 yield
             return
-        caller = torch.cuda.current_stream(self.device)
+        caller = torch.cuda.current_stream(self._dev)
         self._stream.wait_stream(caller)
         with torch.cuda.stream(self._stream), self._wp.ScopedDevice(self.wp_device):
             yield
@@ -185,7 +199,7 @@ class MujocoWarpBackend(Backend):
                 self._substeps()
             self._graph = capture.graph
         # The two runs above moved every world on; put them back to the initial state.
-        self.reset(torch.arange(self.num_envs, device=self.device),
+        self.reset(torch.arange(self.num_envs, device=self._dev),
                    self._qpos0[0:3].repeat(self.num_envs, 1), self._qpos0[3:7].repeat(self.num_envs, 1),
                    self._qpos0[self._qpos_adr].repeat(self.num_envs, 1))
 
@@ -199,13 +213,13 @@ class MujocoWarpBackend(Backend):
 
     # ------------------------------------------------------------------ inputs
     def _ids(self, env_ids) -> torch.Tensor:
-        ids = torch.as_tensor(env_ids).detach().to(self.device, torch.long).reshape(-1)
+        ids = torch.as_tensor(env_ids).detach().to(self._dev, torch.long).reshape(-1)
         if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self.num_envs):
             raise IndexError(f"env ids must be in [0, {self.num_envs}), got {int(ids.min())}..{int(ids.max())}")
         return ids
 
     def _t(self, x) -> torch.Tensor:
-        return torch.as_tensor(x).detach().to(self.device, torch.float32)
+        return torch.as_tensor(x).detach().to(self._dev, torch.float32)
 
     def set_friction(self, env_ids, tile_mu) -> None:
         ids = self._ids(env_ids)
@@ -238,7 +252,7 @@ class MujocoWarpBackend(Backend):
         ids = self._ids(env_ids)
         bid = self.base_model.body(body).id
         added = self._t(added_mass).reshape(-1)
-        shift = torch.zeros(len(ids), 3, device=self.device) if com_shift is None else self._t(com_shift).reshape(-1, 3)
+        shift = torch.zeros(len(ids), 3, device=self._dev) if com_shift is None else self._t(com_shift).reshape(-1, 3)
         nominal = float(self.base_model.body_mass[bid])
         inertia = self._t(self.base_model.body_inertia[bid])
         ipos = self._t(self.base_model.body_ipos[bid])
@@ -254,7 +268,7 @@ class MujocoWarpBackend(Backend):
         if n == 0:
             return
         qpos = self._qpos0.repeat(n, 1)
-        qvel = torch.zeros(n, self.base_model.nv, device=self.device)
+        qvel = torch.zeros(n, self.base_model.nv, device=self._dev)
         qpos[:, 0:3] = self._t(base_pos).reshape(n, 3)
         quat = self._t(base_quat).reshape(n, 4)
         qpos[:, 3:7] = quat / quat.norm(dim=1, keepdim=True)
@@ -326,11 +340,11 @@ class MujocoWarpBackend(Backend):
             torque = torch.maximum(torch.minimum(demand, self._effort), -self._effort)
             foot_raw = torch.stack([sens[:, sl] for sl in self._foot_force], dim=1)   # (N, F, 4): found, force
             # Free-joint qvel[3:6] is the angular velocity in the body frame: what the pelvis IMU measures.
-            return SimState(
-                base_pos=qpos[:, 0:3].clone(),
-                base_quat=qpos[:, 3:7].clone(),
-                base_lin_vel=qvel[:, 0:3].clone(),
-                base_ang_vel=qvel[:, 3:6].clone(),
+            fields = dict(
+                base_pos=qpos[:, 0:3],
+                base_quat=qpos[:, 3:7],
+                base_lin_vel=qvel[:, 0:3],
+                base_ang_vel=qvel[:, 3:6],
                 joint_pos=q,
                 joint_vel=qd,
                 joint_torque=torque,
@@ -340,6 +354,17 @@ class MujocoWarpBackend(Backend):
                 foot_force=-foot_raw[..., 1:4],   # the sensor reports the foot's force on the floor
                 foot_contact=foot_raw[..., 0] > 0,
                 bad_contact=(sens[:, self._bad_contact] > 0).any(dim=1),
-                unstable=self._unstable.clone(),
-                time=self._time.clone(),
+                unstable=self._unstable,
+                time=self._time,
             )
+            if not self._pack_state:
+                return SimState(**{k: v.clone() for k, v in fields.items()})
+            # Another device (a CPU env on a GPU machine): one packed copy rather than fifteen.
+            flat = [v.reshape(self.num_envs, -1).float() for v in fields.values()]
+            packed = torch.cat(flat, dim=1).to(self.device)
+        out, start = {}, 0
+        for (k, v), f in zip(fields.items(), flat):
+            part = packed[:, start:start + f.shape[1]].reshape(v.shape)
+            out[k] = part > 0.5 if v.dtype == torch.bool else part
+            start += f.shape[1]
+        return SimState(**out)
