@@ -51,6 +51,8 @@ class RealConfig:
     hold_s: float | None = None                # None: hold until `start` on the gamepad
     max_seconds: float | None = None           # policy run time limit (None: until stopped)
     fixed_mu: float | None = None              # μ_pred without a predictor (gantry tests)
+    estop_button: str | None = "select"        # gamepad button that latches damping (None: none)
+    start_button: str = "start"                # ends an open-ended hold and starts the policy
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     loop_timeout: float | None = 0.1           # the bridge's loop watchdog
 
@@ -197,10 +199,10 @@ def run_real(spec: RuntimeSpec, policy, cfg: RealConfig, predictor=None, camera:
             st = bridge.latest()
             if not safety.check(st).ok:
                 break
-            if pressed("select"):
-                safety.estop("select pressed during start-up")
+            if cfg.estop_button and pressed(cfg.estop_button):
+                safety.estop(f"{cfg.estop_button} pressed during start-up")
                 break
-            if cfg.hold_s is None and seq.phase == "hold" and pressed("start"):
+            if cfg.hold_s is None and seq.phase == "hold" and pressed(cfg.start_button):
                 seq.release()
             bridge.send(safety.filter(seq.step(st, bridge.clock())))
             start_ticks += 1
@@ -228,12 +230,12 @@ def run_real(spec: RuntimeSpec, policy, cfg: RealConfig, predictor=None, camera:
             t_end = None if cfg.max_seconds is None else bridge.clock() + cfg.max_seconds
 
             def stop() -> bool:
-                if pressed("select"):
-                    safety.estop("select pressed")
+                if cfg.estop_button and pressed(cfg.estop_button):
+                    safety.estop(f"{cfg.estop_button} pressed")
                 return (not real.active or bridge.loop_watchdog_tripped
                         or (t_end is not None and bridge.clock() >= t_end))
 
-            log("policy running (select = emergency stop)")
+            log(f"policy running ({cfg.estop_button or 'no button'} = emergency stop)")
             try:
                 policy_report = ControlLoop(runtime, real, friction, command, rate).run(stop=stop)
             except KeyboardInterrupt:

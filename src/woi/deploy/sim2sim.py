@@ -90,6 +90,7 @@ class Sim2SimConfig:
     truth_lookahead_m: float = 0.75                         # where μ_pred is scored: mid training lookahead
     sensor_noise: bool = True                               # the noise the policy trained with
     realtime: bool = False
+    stop_on_fall: bool = True                               # end an episode at its first fall
     seed: int = 0
     thresholds: EvalThresholds = field(default_factory=EvalThresholds)
 
@@ -532,7 +533,7 @@ class Sim2Sim:
         if cfg.realtime:
             service.start()
         try:
-            report = loop.run(ticks=steps, stop=lambda: fell[0])
+            report = loop.run(ticks=steps, stop=(lambda: fell[0]) if cfg.stop_on_fall else None)
         finally:
             service.stop()
         trace.predictions = list(logged.calls)
