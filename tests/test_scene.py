@@ -153,8 +153,11 @@ def test_pd_settles_where_its_stiffness_balances_gravity(preset):
     kp = np.array([g1.joint_spec(n, cfg.gains).kp for n in cfg.actuated_joints])
     dof = [model.joint(n).dofadr[0] for n in cfg.actuated_joints]
     assert np.abs(data.qvel).max() < 0.1                           # settled
-    predicted = target - data.qfrc_bias[dof] / kp
-    assert np.abs(data.qpos[adr] - predicted).max() < 0.035
+    # the load the actuator carries: gravity, less what a joint limit takes (the paper preset's waist
+    # roll sags onto its 0.52 rad limit)
+    load = data.qfrc_bias[dof] - data.qfrc_constraint[dof]
+    predicted = target - load / kp
+    assert np.abs(data.qpos[adr] - predicted).max() < 0.01
     if preset == "paper":
         assert np.abs(data.qpos[adr] - target).max() > 0.1          # the sag is real, not hidden
 
