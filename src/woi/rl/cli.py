@@ -20,6 +20,8 @@ def _train(args: argparse.Namespace) -> int:
         exp.train.ppo.learning_rate = args.lr
     if args.save_interval:
         exp.train.save_interval = args.save_interval
+    if args.update_threads is not None:
+        exp.train.update_threads = args.update_threads
     exp.train.seed = args.seed
     exp.train.logger = args.logger
     run_dir = Path(args.run_dir or f"runs/{args.preset}_{args.method}_s{args.seed}")
@@ -59,6 +61,8 @@ def register(sub) -> None:
     p.add_argument("--run-dir", default=None, help="default runs/<preset>_<method>_s<seed>")
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
     p.add_argument("--logger", choices=("tensorboard", "wandb"), default="tensorboard")
+    p.add_argument("--update-threads", type=int, default=None,
+                   help="torch threads for the PPO update (0: all cores; the preset's default is 1, for 2 cores)")
     p.add_argument("--backend", choices=("mujoco_cpu", "mujoco_warp"), default="mujoco_cpu",
                    help="physics: native MuJoCo on CPU threads, or MuJoCo Warp (on the GPU when there is one)")
     p.set_defaults(func=_train)

@@ -21,6 +21,7 @@ waits on it (an event, not a host sync) before the returned tensors are used.
 from __future__ import annotations
 
 import contextlib
+import os
 from dataclasses import dataclass
 
 import mujoco
@@ -69,7 +70,10 @@ class WarpConfig:
 
 
 def default_device() -> str:
-    return "cuda:0" if torch.cuda.is_available() else "cpu"
+    """CUDA when torch sees a GPU (under torchrun, the rank's own GPU: cuda:LOCAL_RANK), else CPU."""
+    if not torch.cuda.is_available():
+        return "cpu"
+    return f"cuda:{int(os.environ.get('LOCAL_RANK', '0')) % torch.cuda.device_count()}"
 
 
 def _torch_device(device: str | torch.device) -> torch.device:
