@@ -32,6 +32,17 @@ def test_surface_for_mu_and_full_fidelity():
     assert full.control_dt == pytest.approx(scene.CPU_SCENE.control_dt)
 
 
+def test_real_world_scenes_paint_their_surfaces():
+    from woi.deploy.sim2sim import REAL_WORLD_SCENES, scenario_named
+
+    assert scenario_named("1.0->0.1").mus == (1.0, 0.1)
+    ice = scenario_named("ice_patch")
+    assert [surface_for_mu(m) for m in ice.mus] == ["ceramic_floor", "icy", "ceramic_floor"]
+    assert [surface_for_mu(m) for m in REAL_WORLD_SCENES["snow_patch"].mus] == ["dry_street", "snowy", "dry_street"]
+    with pytest.raises(ValueError, match="unknown scenario"):
+        Sim2SimConfig(scenario="ice_rink")
+
+
 def test_policy_physics_matches_the_training_backend():
     """mj_step × decimation on the visual model = mujoco.rollout on the training model copies."""
     cfg = scene.CPU_SCENE

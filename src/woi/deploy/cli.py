@@ -121,7 +121,9 @@ def register(sub) -> None:
                    help="one or more predictors, compared side by side (default: cnn oracle)")
     s.add_argument("--predictor-checkpoint", default=None, help="cnn predictor folder (default: the shipped one)")
     s.add_argument("--episodes", type=int, default=20)
-    s.add_argument("--scenario", default="1.0->0.1")
+    s.add_argument("--scenario", default="1.0->0.1",
+                   help="a woi eval scenario (mu=0.3, 1.0->0.1, 0.8->0.2@1.5) or a real-world scene: "
+                        "tile_floor, ice_patch, snow_patch")
     s.add_argument("--physics", choices=("full", "policy"), default="full",
                    help="full: full collision, dt 0.005×4 (default); policy: the policy's training physics")
     s.add_argument("--backend", choices=("torch", "onnx"), default="torch")

@@ -55,12 +55,27 @@ from woi.envs import observations as ob  # noqa: E402
 from woi.eval.config import EvalThresholds  # noqa: E402
 from woi.eval.metrics import EpisodeMetrics, EpisodeRecorder, episode_metrics, tilt_from_projected_gravity  # noqa: E402
 from woi.eval.runner import EVAL_DOMAIN_RAND  # noqa: E402
-from woi.eval.scenarios import parse_scenario  # noqa: E402
+from woi.eval.scenarios import Scenario, parse_scenario  # noqa: E402
 from woi.perception.service import FrictionService, LatestFrame, ServiceConfig  # noqa: E402
 from woi.sim.base import SimState  # noqa: E402
 
 PHYSICS = ("policy", "full")
 PREDICTORS = ("cnn", "oracle")
+
+# Floors like the paper's real-world tests (§4.3), with the surface table's nominal μ so that each
+# segment is painted as that surface: a tile floor, and patches of ice and of snow 1–3 m ahead. (The
+# paper's wooden floor with a watered half has no "wet wood" look in the texture set, so it is not
+# offered: any texture we picked would tell the predictor the wrong thing.)
+REAL_WORLD_SCENES = {
+    "tile_floor": Scenario("tile_floor", (0.97,)),
+    "ice_patch": Scenario("ice_patch", (0.97, 0.10, 0.97), (1.0, 3.0)),
+    "snow_patch": Scenario("snow_patch", (0.74, 0.22, 0.74), (1.0, 3.0)),
+}
+
+
+def scenario_named(name: str) -> Scenario:
+    """A real-world scene by name, or any `woi eval` scenario ('mu=0.3', '1.0->0.1', ...)."""
+    return REAL_WORLD_SCENES[name] if name in REAL_WORLD_SCENES else parse_scenario(name)
 
 
 def full_fidelity(cfg: SceneConfig) -> SceneConfig:
@@ -104,7 +119,7 @@ class Sim2SimConfig:
                              f"{self.camera_hz}")
         if self.camera_size < 16:
             raise ValueError(f"Sim2SimConfig.camera_size must be >= 16, got {self.camera_size}")
-        parse_scenario(self.scenario)   # fail early on a bad name
+        scenario_named(self.scenario)   # fail early on a bad name
 
     @property
     def episode_steps(self) -> int:
@@ -454,7 +469,7 @@ class Sim2Sim:
         self.predictor, self.truth = make_predictor(predictor, self.robot, mu_meta or {}, cfg.seed,
                                                     predictor_checkpoint)
         self.frames = LatestFrame()
-        self.scenario = parse_scenario(cfg.scenario)
+        self.scenario = scenario_named(cfg.scenario)
         self.rng = np.random.default_rng([cfg.seed, 5])
         self.on_frame = None    # optional hook(image, robot) after every camera frame
 
