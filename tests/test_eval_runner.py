@@ -1,0 +1,72 @@
+"""The evaluation runner on the real env with a (untrained) policy checkpoint: protocol, μ fields, and
+bad input rejected before any simulation."""
+
+import math
+
+import pytest
+import torch
+
+from woi.cli import main as woi_main
+from woi.configs.presets import experiment
+from woi.envs.friction import field_from_segments, tile_centres
+from woi.eval.config import EvalConfig, EvalConfigError, EvalThresholds
+from woi.eval.runner import eval_env_config, evaluate_policy
+from woi.eval.scenarios import Scenario, ScenarioError
+from woi.rl.policy import load_policy
+from woi.rl.trainer import Trainer
+
+SHORT = EvalThresholds(episode_steps=40, target_distance_m=0.3)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    exp = experiment("cpu", "woi")
+    exp.env.num_envs = 4
+    exp.train.num_steps_per_env = 2
+    run = tmp_path_factory.mktemp("run")
+    trainer = Trainer(exp, run, quiet=True)
+    return trainer.save()
+
+
+def test_transition_field_switches_at_half_a_metre():
+    tiles = experiment("cpu").env.scene.tiles
+    field = field_from_segments(Scenario.transition(1.0, 0.1).friction_segments(), tiles, start_x=0.0)
+    centres = tile_centres(tiles)
+    assert torch.all(field[centres < 0.5] == 1.0)
+    assert torch.allclose(field[centres > 0.5], torch.tensor(0.1))
+
+
+def test_eval_protocol_has_fixed_command_and_no_robot_randomisation():
+    cfg = EvalConfig(episodes=2, scenarios=("mu=0.3",), thresholds=SHORT)
+    env = eval_env_config(experiment("cpu").env, cfg, 2)
+    assert env.commands.lin_vel_x == (1.0, 1.0) and env.commands.ang_vel_z == (0.0, 0.0)
+    assert env.domain_rand.added_base_mass == (0.0, 0.0) and env.domain_rand.push_max_vel == 0.0
+    assert env.start_x == (0.0, 0.0)
+    assert env.terminations.episode_length_s == pytest.approx(40 * 0.02)
+
+
+def test_runner_evaluates_each_scenario(checkpoint):
+    policy = load_policy(checkpoint)
+    cfg = EvalConfig(episodes=3, scenarios=("mu=1.0", "1.0->0.1@0.3"), thresholds=SHORT)
+    runs = evaluate_policy(policy, cfg, num_envs=2, show_progress=False)   # 2 batches: 2 + 1 episodes
+    assert set(runs) == {"mu=1.0", "1.0->0.1@0.3"}
+    for run in runs.values():
+        r = run.metrics.summarize("x")
+        assert r.N == 3
+        assert math.isclose(r.E_surv, r.E_succ + r.E_stuck, abs_tol=1e-9)
+        assert run.foot_speed.shape == (3, 40)
+    trace = runs["1.0->0.1@0.3"].trace
+    assert trace["mu_contact"][0] == pytest.approx(1.0)      # starts on μ = 1.0
+    assert not math.isnan(trace["mu_est"][0])                # WoI has an estimator
+
+
+def test_bad_scenarios_fail_before_simulation():
+    with pytest.raises((ScenarioError, EvalConfigError), match="mu=3|3"):
+        EvalConfig(scenarios=("mu=3",))
+    with pytest.raises((ScenarioError, EvalConfigError), match="frobnicate"):
+        EvalConfig(scenarios=("frobnicate",))
+
+
+def test_checkpoint_of_another_preset_is_refused_before_simulation(checkpoint, tmp_path):
+    with pytest.raises(ValueError, match="preset 'cpu'.*'paper'"):
+        woi_main(["eval", str(checkpoint), "--preset", "paper", "--episodes", "1", "--out", str(tmp_path)])
