@@ -49,6 +49,8 @@ def _import_warp():
             f"(tested: warp-lang 1.19.0, mujoco-warp 3.11.0; `pip install mujoco-warp`): {e}") from e
     # Warp prints a line per module it loads or compiles (hundreds for mujoco_warp); keep logs readable.
     wp.config.quiet = True
+    if hasattr(wp, "LOG_WARNING"):
+        wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
     return wp, mjw
 
 
