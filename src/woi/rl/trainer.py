@@ -29,6 +29,7 @@ from tqdm import tqdm
 from woi.configs.presets import Experiment
 from woi.envs.locomotion import LocomotionEnv
 from woi.rl.checkpoint import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
+from woi.rl.curve import plot_curve
 from woi.rl.ppo import AuxiliaryPPO
 from woi.utils.threads import all_cores, torch_threads
 
@@ -255,6 +256,8 @@ class Trainer:
             torch.save({"rank": self.rank, "iteration": self.iteration, "actor": actor.state_dict(),
                         "critic": critic.state_dict(), "actor_checksum": params_checksum(actor)},
                        Path(dump_dir) / f"rank{self.rank}.pt")
+        if self.is_main and self.history:
+            plot_curve(self.history, self.run_dir / "curve.png", title=f"{self.exp.preset}/{self.exp.method}")
         return self.history
 
     def close(self) -> None:

@@ -1,0 +1,44 @@
+"""The training curve of a run (curve.json, one row per iteration) as a PNG."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+PANELS = (
+    ("mean_reward", "mean episode reward"),
+    ("mean_episode_length", "mean episode length (steps)"),
+    ("Episode/distance_x", "distance along +x per episode (m)"),
+    ("loss/estimator_mse", "estimator MSE"),
+    ("Curriculum/mu_low", "lowest μ in the draw"),
+    ("steps_per_s", "env steps / s"),
+)
+
+
+def plot_curve(history: list[dict], path: str | Path, title: str = "") -> Path:
+    from matplotlib.figure import Figure  # noqa: PLC0415
+
+    fig = Figure(figsize=(12, 6.5), constrained_layout=True)
+    axes = fig.subplots(2, 3).flatten()
+    steps = [r["env_steps"] / 1e6 for r in history]
+    for ax, (key, label) in zip(axes, PANELS):
+        pts = [(s, r[key]) for s, r in zip(steps, history) if key in r]
+        if pts:
+            xs, ys = zip(*pts)
+            ax.plot(xs, ys, lw=0.8)
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("env steps (M)")
+        ax.grid(alpha=0.3)
+    if history:
+        hours = history[-1]["wall_seconds"] / 3600
+        fig.suptitle(f"{title}  —  {history[-1]['env_steps'] / 1e6:.1f}M steps, {hours:.2f} h", fontsize=11)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
+    run_dir = Path(run_dir)
+    history = json.loads((run_dir / "curve.json").read_text())
+    return plot_curve(history, out or run_dir / "curve.png", title=run_dir.name)
