@@ -11,7 +11,19 @@ from woi.configs.presets import METHODS, PRESETS, experiment
 def _train(args: argparse.Namespace) -> int:
     from woi.rl.trainer import Trainer  # noqa: PLC0415 — keeps `woi --help` fast
 
-    exp = experiment(args.preset, args.method)
+    run_dir = Path(args.run_dir or f"runs/{args.preset}_{args.method}_s{args.seed}")
+    latest = run_dir / "checkpoints" / "latest.pt"
+    if args.resume and not latest.exists():
+        raise SystemExit(f"--resume: no checkpoint at {latest}")
+    if not args.resume and latest.exists():
+        raise SystemExit(f"{run_dir} already holds a run; pass --resume to continue it or choose --run-dir")
+    if args.resume:   # the run's own config, not today's defaults
+        from woi.rl.checkpoint import load_checkpoint  # noqa: PLC0415
+        from woi.rl.policy import experiment_from_checkpoint  # noqa: PLC0415
+        exp = experiment_from_checkpoint(load_checkpoint(latest, args.preset, args.method))
+    else:
+        exp = experiment(args.preset, args.method)
+        exp.train.seed = args.seed
     if args.num_envs:
         exp.env.num_envs = args.num_envs
     if args.steps_per_env:
@@ -22,13 +34,7 @@ def _train(args: argparse.Namespace) -> int:
         exp.train.save_interval = args.save_interval
     if args.update_threads is not None:
         exp.train.update_threads = args.update_threads
-    exp.train.seed = args.seed
     exp.train.logger = args.logger
-    run_dir = Path(args.run_dir or f"runs/{args.preset}_{args.method}_s{args.seed}")
-    if args.resume and not (run_dir / "checkpoints" / "latest.pt").exists():
-        raise SystemExit(f"--resume: no checkpoint at {run_dir / 'checkpoints' / 'latest.pt'}")
-    if not args.resume and (run_dir / "checkpoints" / "latest.pt").exists():
-        raise SystemExit(f"{run_dir} already holds a run; pass --resume to continue it or choose --run-dir")
     trainer = Trainer(exp, run_dir, resume=args.resume, backend=args.backend)
     print(f"run dir: {run_dir}  (iteration {trainer.iteration}, {trainer.env_steps} env steps so far)")
     trainer.learn(args.iterations, time_limit_s=args.time_limit * 60 if args.time_limit else None)

@@ -10,7 +10,6 @@ from rsl_rl.utils import resolve_callable
 from tensordict import TensorDict
 
 from woi.configs.presets import Experiment, experiment
-from woi.envs.config import EnvConfig
 from woi.rl.checkpoint import load_checkpoint
 
 
@@ -31,12 +30,14 @@ class LoadedPolicy:
         return fn(obs) if fn else None
 
 
-def _rebuild_env_config(saved: dict, preset: str, method: str) -> EnvConfig:
-    """The env config of the run, from the defaults of its preset/method with the saved values
-    overlaid (so a checkpoint keeps working when new config fields are added later)."""
-    base = experiment(preset, method).env
-    _overlay(base, saved)
-    return base
+def experiment_from_checkpoint(state: dict) -> Experiment:
+    """The run's experiment: the defaults of its preset/method with the saved values overlaid (so a
+    checkpoint keeps working when config fields are added later, and a resumed run keeps its config
+    even when the code's defaults changed)."""
+    exp = experiment(state["preset"], state["method"])
+    _overlay(exp.env, state["experiment"]["env"])
+    _overlay(exp.train, state["experiment"]["train"])
+    return exp
 
 
 def _overlay(obj, values: dict) -> None:
@@ -76,9 +77,7 @@ def _rebuild_frozen(obj, values: dict):
 
 def load_policy(path, expect_preset: str | None = None, expect_method: str | None = None) -> LoadedPolicy:
     state = load_checkpoint(path, expect_preset, expect_method)
-    preset, method = state["preset"], state["method"]
-    exp = experiment(preset, method)
-    exp.env = _rebuild_env_config(state["experiment"]["env"], preset, method)
+    exp = experiment_from_checkpoint(state)
     cfg = json.loads(json.dumps(state["rsl_cfg"]))
     shapes = state["obs_shapes"]
     obs = TensorDict({k: torch.zeros(1, *v) for k, v in shapes.items()}, batch_size=[1])
