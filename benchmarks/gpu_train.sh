@@ -3,14 +3,14 @@
 # 1024/4096/8192 envs against the native CPU backend, then train the `paper` preset on the Warp backend
 # for a --minutes budget, and leave the figures (JSON) and the checkpoint under $OUT.
 #
-#   OUT=/some/dir benchmarks/gpu_train.sh --minutes 6        # on the GPU machine
+#   OUT=/some/dir benchmarks/gpu_train.sh --minutes 4        # on the GPU machine
 #   benchmarks/gpu_train.sh --dry-run                        # tiny sizes on Warp's CPU device (a test of the script)
 #
 # Output: $OUT/warp_throughput.json, $OUT/run/{config.json,curve.json,checkpoints/latest.pt,events...},
 #         $OUT/gpu_train.json (summary), $OUT/env.txt (versions, GPU), $OUT/*.log
 set -euo pipefail
 
-MINUTES=6            # training budget (woi train --time-limit)
+MINUTES=4            # training budget (woi train --time-limit); fits a 15-min device lease with the start and compile
 TRAIN_ENVS=4096
 DRY=0
 while [[ $# -gt 0 ]]; do
@@ -55,7 +55,7 @@ fi
 
 t0=$(date +%s)
 echo "[gpu_train] throughput -> $OUT/warp_throughput.json"
-timeout 420 $PY benchmarks/warp_throughput.py "${THROUGHPUT[@]}" --out "$OUT/warp_throughput.json" \
+timeout 360 $PY benchmarks/warp_throughput.py "${THROUGHPUT[@]}" --out "$OUT/warp_throughput.json" \
   > "$OUT/throughput.log" 2>&1 || { echo "throughput failed (rc $?), see $OUT/throughput.log" >&2; tail -20 "$OUT/throughput.log" >&2; }
 echo "[gpu_train] throughput took $(( $(date +%s) - t0 )) s"
 
