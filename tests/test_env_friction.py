@@ -366,3 +366,22 @@ def test_noisy_mu_pred_changes_exactly_once_per_second():
         assert ticked.sum(dim=0).min() >= 2                    # 120 steps = 2.4 s: two or three ticks each
     finally:
         env.close()
+
+
+def test_oracle_with_the_fitted_noise_model_stays_near_truth():
+    import torch as _torch
+
+    from woi.assets.scene import CPU_SCENE as _scene
+    from woi.envs.config import OracleConfig as _OC
+    from woi.envs.friction import OraclePredictor as _OP
+
+    tiles = _scene.tiles
+    n = 400
+    oracle = _OP(_OC(noise_model="default", lookahead=(0.0, 0.0)), n, 0.02, _torch.Generator().manual_seed(0))
+    oracle.reset(_torch.arange(n))
+    field = _torch.full((n, tiles.count), 0.5)
+    value = oracle.update(_torch.zeros(n, dtype=_torch.long), field, tiles, _torch.zeros(n, 3), _torch.zeros(n),
+                          force=_torch.ones(n, dtype=_torch.bool))
+    err = (value - 0.5).abs()
+    assert 0 < err.median() < 0.1         # noisy, but a fitted predictor's noise: small
+    assert ((value >= 0) & (value <= 1)).all()

@@ -133,12 +133,18 @@ class OraclePredictor:
             self.value[:] = self.cfg.disabled_value
             self.updated = due | was_updated
             return self.value
-        dropped = torch.rand(len(due), generator=self.gen) < self.cfg.dropout
+        dropout = 0.0 if self.cfg.noise_model else self.cfg.dropout   # a fitted model has its own
+        dropped = torch.rand(len(due), generator=self.gen) < dropout
         if force is not None:
             dropped = dropped & ~force          # the first reading of an episode always arrives
         due = due & ~dropped
         truth = mu_at(field, tiles, self.ahead_x(base_pos, heading))
-        noisy = truth + self.cfg.bias + self.cfg.noise_std * torch.randn(len(due), generator=self.gen)
+        if self.cfg.noise_model:
+            from woi.perception.oracle import DEFAULT_NOISE_MODEL, apply_noise  # noqa: PLC0415
+            path = DEFAULT_NOISE_MODEL if self.cfg.noise_model == "default" else self.cfg.noise_model
+            noisy = apply_noise(truth, self.gen, model=str(path))
+        else:
+            noisy = truth + self.cfg.bias + self.cfg.noise_std * torch.randn(len(due), generator=self.gen)
         self.value = torch.where(due, noisy.clamp(0.0, 1.0), self.value)
         self.updated = due | was_updated
         return self.value
