@@ -46,7 +46,8 @@ def summarise(out: Path) -> dict:
         rows = {r["envs"]: r for r in tp["warp"]}
         summary["physics_steps_per_s_at_num_envs"] = rows.get(num_envs, {}).get("env_steps_per_s")
         if summary["physics_steps_per_s_at_num_envs"] and summary["train_steps_per_s_median"]:
-            summary["train_vs_physics"] = summary["train_steps_per_s_median"] / summary["physics_steps_per_s_at_num_envs"]
+            summary["train_vs_physics"] = (summary["train_steps_per_s_median"]
+                                           / summary["physics_steps_per_s_at_num_envs"])
         summary["throughput"] = {r["envs"]: {"env_steps_per_s": r["env_steps_per_s"], "ratio_vs_cpu": r["ratio_vs_cpu"]}
                                  for r in tp["warp"]}
         summary["reference_cpu_steps_per_s"] = tp["reference_cpu"]["env_steps_per_s"]

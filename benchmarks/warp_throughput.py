@@ -44,7 +44,8 @@ class BenchConfig:
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.warmup < 0 or self.reference_steps < 1:
-            raise ValueError(f"steps/warmup/reference_steps invalid: {self.steps}, {self.warmup}, {self.reference_steps}")
+            raise ValueError("steps/warmup/reference_steps invalid: "
+                             f"{self.steps}, {self.warmup}, {self.reference_steps}")
         if not self.env_counts or min(self.env_counts) < 1:
             raise ValueError(f"env_counts must be positive, got {self.env_counts}")
 

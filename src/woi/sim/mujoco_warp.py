@@ -339,35 +339,37 @@ class MujocoWarpBackend(Backend):
 
     # ------------------------------------------------------------------ outputs
     def state(self) -> SimState:
-        with self._on_warp_stream():
-            qpos, qvel, sens = self._qpos, self._qvel, self._sens
-            q, qd = qpos[:, self._qpos_adr], qvel[:, self._qvel_adr]
-            demand = self.kp * (self._targets - q) - self.kd * qd
-            torque = torch.maximum(torch.minimum(demand, self._effort), -self._effort)
-            foot_raw = torch.stack([sens[:, sl] for sl in self._foot_force], dim=1)   # (N, F, 4): found, force
-            # Free-joint qvel[3:6] is the angular velocity in the body frame: what the pelvis IMU measures.
-            fields = dict(
-                base_pos=qpos[:, 0:3],
-                base_quat=qpos[:, 3:7],
-                base_lin_vel=qvel[:, 0:3],
-                base_ang_vel=qvel[:, 3:6],
-                joint_pos=q,
-                joint_vel=qd,
-                joint_torque=torque,
-                joint_torque_demand=demand,
-                foot_pos=torch.stack([sens[:, sl] for sl in self._foot_pos], dim=1),
-                foot_vel=torch.stack([sens[:, sl] for sl in self._foot_vel], dim=1),
-                foot_force=-foot_raw[..., 1:4],   # the sensor reports the foot's force on the floor
-                foot_contact=foot_raw[..., 0] > 0,
-                bad_contact=(sens[:, self._bad_contact] > 0).any(dim=1),
-                unstable=self._unstable,
-                time=self._time,
-            )
-            if not self._pack_state:
-                return SimState(**{k: v.clone() for k, v in fields.items()})
-            # Another device (a CPU env on a GPU machine): one packed copy rather than fifteen.
-            flat = [v.reshape(self.num_envs, -1).float() for v in fields.values()]
-            packed = torch.cat(flat, dim=1).to(self.device)
+        # Pure torch on the caller's stream: every block that ran Warp ended with the caller waiting
+        # for Warp's stream, and the next block starts with Warp's stream waiting for the caller, so
+        # the views are safe to read here and the outputs belong to the caller's stream.
+        qpos, qvel, sens = self._qpos, self._qvel, self._sens
+        q, qd = qpos[:, self._qpos_adr], qvel[:, self._qvel_adr]
+        demand = self.kp * (self._targets - q) - self.kd * qd
+        torque = torch.maximum(torch.minimum(demand, self._effort), -self._effort)
+        foot_raw = torch.stack([sens[:, sl] for sl in self._foot_force], dim=1)   # (N, F, 4): found, force
+        # Free-joint qvel[3:6] is the angular velocity in the body frame: what the pelvis IMU measures.
+        fields = dict(
+            base_pos=qpos[:, 0:3],
+            base_quat=qpos[:, 3:7],
+            base_lin_vel=qvel[:, 0:3],
+            base_ang_vel=qvel[:, 3:6],
+            joint_pos=q,
+            joint_vel=qd,
+            joint_torque=torque,
+            joint_torque_demand=demand,
+            foot_pos=torch.stack([sens[:, sl] for sl in self._foot_pos], dim=1),
+            foot_vel=torch.stack([sens[:, sl] for sl in self._foot_vel], dim=1),
+            foot_force=-foot_raw[..., 1:4],   # the sensor reports the foot's force on the floor
+            foot_contact=foot_raw[..., 0] > 0,
+            bad_contact=(sens[:, self._bad_contact] > 0).any(dim=1),
+            unstable=self._unstable,
+            time=self._time,
+        )
+        if not self._pack_state:
+            return SimState(**{k: v.clone() for k, v in fields.items()})
+        # Another device (a CPU env on a GPU machine): one packed copy rather than fifteen.
+        flat = [v.reshape(self.num_envs, -1).float() for v in fields.values()]
+        packed = torch.cat(flat, dim=1).to(self.device)
         out, start = {}, 0
         for (k, v), f in zip(fields.items(), flat):
             part = packed[:, start:start + f.shape[1]].reshape(v.shape)
