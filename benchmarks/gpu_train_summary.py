@@ -28,7 +28,8 @@ def summarise(out: Path) -> dict:
     med = lambda k: statistics.median(r[k] for r in tail) if tail else None  # noqa: E731
     summary = {
         "preset": config["experiment"]["preset"], "method": config["experiment"]["method"], "num_envs": num_envs,
-        "git": config.get("git"), "iterations": curve[-1]["iteration"] if curve else 0,
+        "git": config.get("git"), "backend": config.get("backend"), "world_size": config.get("world_size"),
+        "iterations": curve[-1]["iteration"] if curve else 0,
         "env_steps": curve[-1]["env_steps"] if curve else 0,
         "wall_seconds": curve[-1]["wall_seconds"] if curve else 0.0,
         "train_steps_per_s_median": med("steps_per_s"), "collect_s_median": med("collect_s"),

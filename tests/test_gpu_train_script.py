@@ -30,6 +30,7 @@ def test_gpu_train_dry_run_writes_figures_and_checkpoint(tmp_path):
     assert tp["reference_cpu"]["env_steps_per_s"] > 0 and all("ratio_vs_cpu" in r for r in tp["warp"])
     summary = json.loads((out / "gpu_train.json").read_text())
     assert summary["iterations"] == 2 and summary["env_steps"] == 2 * 4 * 8
+    assert summary["backend"] == "mujoco_warp" and summary["world_size"] == 1
     assert summary["physics_steps_per_s_at_num_envs"] == tp["warp"][1]["env_steps_per_s"]
     ckpt = load_checkpoint(out / "run" / "checkpoints" / "latest.pt")
     assert ckpt["iteration"] == 2 and ckpt["preset"] == "cpu"
