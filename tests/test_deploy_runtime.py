@@ -3,6 +3,7 @@ ONNX backends act alike; a robot's RobotState becomes the SimState the observati
 `woi deploy real` drives the loopback fake G1 through the bridge and the safety layer."""
 
 import os
+import time
 import uuid
 
 import numpy as np
@@ -151,8 +152,18 @@ def test_deploy_real_drives_the_loopback_fake_robot(ckpt):
                      max_seconds=0.6, fixed_mu=0.4, loop_timeout=0.3, safety=SafetyConfig(state_timeout=0.3),
                      estop_button=None)   # the fake robot's gamepad holds `select` down all the time
     fake = FakeRobot(cfg.lowcmd_topic, cfg.lowstate_topic, robot.default_q + 0.02)
+
+    def quiet_stream(bridge) -> None:
+        # Stop the robot's 200 Hz state stream before the bridge deletes its reader: a listener
+        # callback in flight during that deletion can deadlock cyclonedds (see run_real).
+        fake.send("stop_state")
+        n = -1
+        while bridge.stats.states != n:
+            n = bridge.stats.states
+            time.sleep(0.05)
+
     try:
-        report = run_real(spec, policy, cfg, log=lambda *_: None)
+        report = run_real(spec, policy, cfg, log=lambda *_: None, before_close=quiet_stream)
         rep = fake.report()
     finally:
         fake.close()

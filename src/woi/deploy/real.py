@@ -166,8 +166,14 @@ class RealReport:
 
 
 def run_real(spec: RuntimeSpec, policy, cfg: RealConfig, predictor=None, camera: str | None = None,
-             log: Callable[[str], None] = print) -> RealReport:
-    """Arm, run the start sequence, run the policy until stopped, leave the robot damping."""
+             log: Callable[[str], None] = print, before_close: Callable[[object], None] | None = None) -> RealReport:
+    """Arm, run the start sequence, run the policy until stopped, leave the robot damping.
+
+    `before_close(bridge)` runs just before the bridge closes. The loopback test uses it to stop the
+    fake robot's state stream first: deleting a cyclonedds reader while one of its listener
+    callbacks is in flight can deadlock the process (seen with cyclonedds 0.10.2: the DDS receive
+    thread blocks in an entity's __del__ inside on_data_available while the main thread waits in
+    dds_delete)."""
     from woi.deploy.unitree_bridge import BridgeConfig, G1Bridge, GamepadCommand, StartConfig  # noqa: PLC0415
 
     robot_cfg, index = robot_config_for(spec)
@@ -246,6 +252,8 @@ def run_real(spec: RuntimeSpec, policy, cfg: RealConfig, predictor=None, camera:
                 if cam is not None:
                     cam.stop()
         stats = dict(bridge.stats.__dict__)
+        if before_close is not None:
+            before_close(bridge)
     return RealReport(start_ticks, policy_report, safety.mode.value, safety.reason, list(safety.counters.trips),
                       stats, camera_frames=cam.frames if cam else 0,
                       predictor_cycles=service.cycles if service else 0)
