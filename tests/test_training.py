@@ -85,3 +85,21 @@ def test_each_method_trains_an_iteration(tmp_path, method):
     trainer = Trainer(tiny(method=method), tmp_path / method, quiet=True)
     history = trainer.learn(1)
     assert history[-1]["env_steps"] == 32
+
+
+def test_sigterm_saves_the_finished_iterations(tmp_path):
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "woi.cli", "train", "--num-envs", "8", "--steps-per-env", "4",
+           "--save-interval", "1000", "--iterations", "100000", "--run-dir", str(run)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    curve = run / "config.json"
+    deadline = time.time() + 180
+    while time.time() < deadline and not curve.exists():
+        time.sleep(0.5)
+    time.sleep(8)                       # let a few iterations finish (no periodic checkpoint is due)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out
+    assert "interrupted" in out
+    state = load_checkpoint(run / "checkpoints" / "latest.pt")
+    assert state["iteration"] >= 1 and state["env_steps"] == state["iteration"] * 32

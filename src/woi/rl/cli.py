@@ -3,9 +3,41 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from woi.configs.presets import METHODS, PRESETS, experiment
+
+
+def apply_overrides(exp, assignments: list[str]) -> None:
+    """`--set env.rewards.tracking_sigma=0.5 env.rewards.scales.tracking_lin_vel=1.5`: change config
+    fields by dotted path (values parsed as JSON, else taken as strings). Errors name the bad path."""
+    for item in assignments:
+        if "=" not in item:
+            raise SystemExit(f"--set {item!r}: expected PATH=VALUE")
+        path, raw = item.split("=", 1)
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        parts = path.split(".")
+        obj = exp
+        for part in parts[:-1]:
+            obj = obj[part] if isinstance(obj, dict) else getattr(obj, part, None)
+            if obj is None:
+                raise SystemExit(f"--set {path}: no field {part!r}")
+        last = parts[-1]
+        if isinstance(obj, dict):
+            if last not in obj:
+                raise SystemExit(f"--set {path}: no key {last!r}; keys: {sorted(obj)}")
+            obj[last] = value
+            continue
+        if not hasattr(obj, last):
+            raise SystemExit(f"--set {path}: {type(obj).__name__} has no field {last!r}")
+        if getattr(obj, "__dataclass_params__", None) is not None and obj.__dataclass_params__.frozen:
+            raise SystemExit(f"--set {path}: {type(obj).__name__} is frozen (it defines the compiled model)")
+        current = getattr(obj, last)
+        setattr(obj, last, tuple(value) if isinstance(current, tuple) and isinstance(value, list) else value)
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -35,6 +67,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.update_threads is not None:
         exp.train.update_threads = args.update_threads
     exp.train.logger = args.logger
+    apply_overrides(exp, args.set or [])
     trainer = Trainer(exp, run_dir, resume=args.resume, backend=args.backend)
     print(f"run dir: {run_dir}  (iteration {trainer.iteration}, {trainer.env_steps} env steps so far)")
     trainer.learn(args.iterations, time_limit_s=args.time_limit * 60 if args.time_limit else None)
@@ -67,6 +100,8 @@ def register(sub) -> None:
     p.add_argument("--run-dir", default=None, help="default runs/<preset>_<method>_s<seed>")
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
     p.add_argument("--logger", choices=("tensorboard", "wandb"), default="tensorboard")
+    p.add_argument("--set", nargs="+", metavar="PATH=VALUE",
+                   help="override config fields, e.g. env.rewards.tracking_sigma=0.5 (kept in the run's checkpoints)")
     p.add_argument("--update-threads", type=int, default=None,
                    help="torch threads for the PPO update (0: all cores; the preset's default is 1, for 2 cores)")
     p.add_argument("--backend", choices=("mujoco_cpu", "mujoco_warp"), default="mujoco_cpu",

@@ -18,6 +18,7 @@ import collections
 import dataclasses
 import json
 import os
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -46,6 +47,10 @@ def git_revision() -> str:
 
 def experiment_dict(exp: Experiment) -> dict:
     return dataclasses.asdict(exp)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def distributed_setup(device: str) -> dict | None:
@@ -191,62 +196,70 @@ class Trainer:
         t_start = time.time()
         bar = tqdm(range(start_it, end_it), initial=0, total=iterations, disable=self.quiet,
                    desc=f"train {self.exp.preset}/{self.exp.method}", unit="it", dynamic_ncols=True)
-        for it in bar:
-            t0 = time.time()
-            with torch.inference_mode(), torch_threads(1):
-                episode_logs: dict[str, list[float]] = collections.defaultdict(list)
-                for _ in range(tc.num_steps_per_env):
-                    actions = alg.act(obs)
-                    obs, rewards, dones, extras = env.step(actions)
-                    alg.process_env_step(obs, rewards, dones, extras)
-                    ep_reward += rewards
-                    ep_length += 1
-                    done_ids = dones.nonzero(as_tuple=False).flatten()
-                    if len(done_ids):
-                        finished_rewards.extend(ep_reward[done_ids].tolist())
-                        finished_lengths.extend(ep_length[done_ids].tolist())
-                        ep_reward[done_ids] = 0
-                        ep_length[done_ids] = 0
-                    for k, v in extras.get("log", {}).items():
-                        episode_logs[k].append(float(v))
-                alg.compute_returns(obs)
-            t1 = time.time()
-            with torch_threads(update_threads):
-                losses = alg.update()
-            if self.multi_gpu:
-                with torch.inference_mode():   # the statistics are inference tensors (updated while acting)
-                    sync_normalizers([alg.actor, alg.critic], self.multi_gpu["world_size"])
-            t2 = time.time()
+        previous_sigterm = signal.signal(signal.SIGTERM, _raise_interrupt) if self.is_main else None
+        try:
+            for it in bar:
+                t0 = time.time()
+                with torch.inference_mode(), torch_threads(1):
+                    episode_logs: dict[str, list[float]] = collections.defaultdict(list)
+                    for _ in range(tc.num_steps_per_env):
+                        actions = alg.act(obs)
+                        obs, rewards, dones, extras = env.step(actions)
+                        alg.process_env_step(obs, rewards, dones, extras)
+                        ep_reward += rewards
+                        ep_length += 1
+                        done_ids = dones.nonzero(as_tuple=False).flatten()
+                        if len(done_ids):
+                            finished_rewards.extend(ep_reward[done_ids].tolist())
+                            finished_lengths.extend(ep_length[done_ids].tolist())
+                            ep_reward[done_ids] = 0
+                            ep_length[done_ids] = 0
+                        for k, v in extras.get("log", {}).items():
+                            episode_logs[k].append(float(v))
+                    alg.compute_returns(obs)
+                t1 = time.time()
+                with torch_threads(update_threads):
+                    losses = alg.update()
+                if self.multi_gpu:
+                    with torch.inference_mode():   # the statistics are inference tensors (updated while acting)
+                        sync_normalizers([alg.actor, alg.critic], self.multi_gpu["world_size"])
+                t2 = time.time()
 
-            steps = tc.num_steps_per_env * env.num_envs
-            self.iteration = it + 1
-            self.env_steps += steps
-            self.wall_seconds += t2 - t0
-            row = {
-                "iteration": self.iteration, "env_steps": self.env_steps, "wall_seconds": round(self.wall_seconds, 2),
-                "mean_reward": sum(finished_rewards) / max(len(finished_rewards), 1),
-                "mean_episode_length": sum(finished_lengths) / max(len(finished_lengths), 1),
-                "steps_per_s": steps / (t2 - t0), "collect_s": t1 - t0, "update_s": t2 - t1,
-                "learning_rate": alg.learning_rate, "action_std": float(alg.get_policy().output_std.mean().detach()),
-                **{f"loss/{k}": v for k, v in losses.items()},
-                **{k: sum(v) / len(v) for k, v in episode_logs.items()},
-            }
-            self.history.append(row)
-            for k, v in row.items():
-                if k != "iteration" and self.writer is not None:
-                    self.writer.add_scalar(k if "/" in k else f"Train/{k}", v, self.iteration)
-            bar.set_postfix(rew=f"{row['mean_reward']:.2f}", len=f"{row['mean_episode_length']:.0f}",
-                            est=f"{losses.get('estimator_mse', float('nan')):.4f}",
-                            sps=f"{row['steps_per_s']:.0f}")
-            if self.iteration % tc.save_interval == 0:
-                self.save()
-            stop = time_limit_s is not None and time.time() - t_start > time_limit_s
-            if self.multi_gpu:   # rank 0's clock decides, or a rank left behind waits forever in all_reduce
-                flag = torch.tensor([int(stop)], device=self.device)
-                dist.broadcast(flag, src=0)
-                stop = bool(flag.item())
-            if stop:
-                break
+                steps = tc.num_steps_per_env * env.num_envs
+                self.iteration = it + 1
+                self.env_steps += steps
+                self.wall_seconds += t2 - t0
+                row = {
+                    "iteration": self.iteration, "env_steps": self.env_steps, "wall_seconds": round(self.wall_seconds, 2),
+                    "mean_reward": sum(finished_rewards) / max(len(finished_rewards), 1),
+                    "mean_episode_length": sum(finished_lengths) / max(len(finished_lengths), 1),
+                    "steps_per_s": steps / (t2 - t0), "collect_s": t1 - t0, "update_s": t2 - t1,
+                    "learning_rate": alg.learning_rate, "action_std": float(alg.get_policy().output_std.mean().detach()),
+                    **{f"loss/{k}": v for k, v in losses.items()},
+                    **{k: sum(v) / len(v) for k, v in episode_logs.items()},
+                }
+                self.history.append(row)
+                for k, v in row.items():
+                    if k != "iteration" and self.writer is not None:
+                        self.writer.add_scalar(k if "/" in k else f"Train/{k}", v, self.iteration)
+                bar.set_postfix(rew=f"{row['mean_reward']:.2f}", len=f"{row['mean_episode_length']:.0f}",
+                                est=f"{losses.get('estimator_mse', float('nan')):.4f}",
+                                sps=f"{row['steps_per_s']:.0f}")
+                if self.iteration % tc.save_interval == 0:
+                    self.save()
+                stop = time_limit_s is not None and time.time() - t_start > time_limit_s
+                if self.multi_gpu:   # rank 0's clock decides, or a rank left behind waits forever in all_reduce
+                    flag = torch.tensor([int(stop)], device=self.device)
+                    dist.broadcast(flag, src=0)
+                    stop = bool(flag.item())
+                if stop:
+                    break
+        except KeyboardInterrupt:   # Ctrl-C / SIGTERM: keep what the finished iterations learned
+            tqdm.write(f"interrupted at iteration {self.iteration}: saving a checkpoint")
+        finally:
+            if previous_sigterm is not None:
+                signal.signal(signal.SIGTERM, previous_sigterm)
+
         self.save()
         if self.writer is not None:
             self.writer.flush()
