@@ -22,9 +22,10 @@ import mujoco.rollout
 import numpy as np
 import torch
 
-from woi.assets import g1, scene
+from woi.assets import scene
 from woi.assets.scene import SceneConfig
 from woi.sim.base import Backend, SimState
+from woi.sim.layout import ModelLayout
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 MU_RANGE = (0.0, 2.0)          # accepted μ (the WoI training range is [0.1, 1.0])
@@ -48,32 +49,23 @@ class MujocoCpuBackend(Backend):
         self.chunk_size = chunk_size or max(1, num_envs // (self.nthread * 4))
 
         self.num_joints = m.nu
-        self.joint_names = tuple(cfg.actuated_joints)
-        self.qpos_adr = np.array([m.joint(j).qposadr[0] for j in self.joint_names])
-        self.qvel_adr = np.array([m.joint(j).dofadr[0] for j in self.joint_names])
-        self.tile_ids = scene.tile_geom_ids(m, cfg.tiles)
+        layout = self.layout = ModelLayout.of(m, cfg)
+        self.joint_names = layout.joint_names
+        self.qpos_adr, self.qvel_adr = layout.qpos_adr, layout.qvel_adr
+        self.tile_ids = layout.tile_ids
         self.num_tiles = len(self.tile_ids)
         self.nstate = mujoco.mj_stateSize(m, _STATE_SPEC)
         # FULLPHYSICS layout starts with time, qpos, qvel.
         self._qpos = slice(1, 1 + m.nq)
         self._qvel = slice(1 + m.nq, 1 + m.nq + m.nv)
+        self._foot_force, self._foot_pos, self._foot_vel = layout.foot_force, layout.foot_pos, layout.foot_vel
+        self._bad_contact = list(layout.bad_contact)
 
-        def sens(name: str) -> slice:
-            s = m.sensor(name)
-            return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
-
-        self._foot_force = [sens(n) for n in scene.FOOT_FORCE]
-        self._foot_pos = [sens(n) for n in scene.FOOT_POS]
-        self._foot_vel = [sens(n) for n in scene.FOOT_VEL]
-        self._bad_contact = [sens(f"{b}_contact").start for b in scene.TERMINATION_CONTACT_BODIES]
-
-        specs = [g1.joint_spec(j, cfg.gains) for j in self.joint_names]
-        self.nominal_kp = np.array([s.kp for s in specs])
-        self.nominal_kd = np.array([s.kd for s in specs])
-        self.effort_limit = np.array([s.effort_limit for s in specs])
+        self.nominal_kp, self.nominal_kd = layout.nominal_kp, layout.nominal_kd
+        self.effort_limit = layout.effort_limit
         self.kp = np.tile(self.nominal_kp, (num_envs, 1))
         self.kd = np.tile(self.nominal_kd, (num_envs, 1))
-        self.joint_range = m.jnt_range[[m.joint(j).id for j in self.joint_names]].copy()
+        self.joint_range = layout.joint_range
 
         # Buffers reused every step (rollout with skip_checks wants exact float64 shapes).
         nstep = cfg.decimation

@@ -28,9 +28,10 @@ import mujoco
 import numpy as np
 import torch
 
-from woi.assets import g1, scene
+from woi.assets import scene
 from woi.assets.scene import SceneConfig
 from woi.sim.base import Backend, SimState
+from woi.sim.layout import ModelLayout
 from woi.sim.mujoco_cpu import MAX_JOINT_SPEED, MU_RANGE
 
 # Model fields that get one row per world: what set_friction / set_gains / set_body_mass write.
@@ -114,27 +115,19 @@ class MujocoWarpBackend(Backend):
         self.base_model = scene.build_model(cfg, visual=False)
         m = self.base_model
         self.num_joints = m.nu
-        self.joint_names = tuple(cfg.actuated_joints)
-        qpos_adr = [m.joint(j).qposadr[0] for j in self.joint_names]
-        qvel_adr = [m.joint(j).dofadr[0] for j in self.joint_names]
-        self.tile_ids = scene.tile_geom_ids(m, cfg.tiles)
+        layout = self.layout = ModelLayout.of(m, cfg)
+        self.joint_names = layout.joint_names
+        qpos_adr, qvel_adr = layout.qpos_adr, layout.qvel_adr
+        self.tile_ids = layout.tile_ids
         self.num_tiles = len(self.tile_ids)
+        self._foot_force, self._foot_pos, self._foot_vel = layout.foot_force, layout.foot_pos, layout.foot_vel
+        self._bad_contact = list(layout.bad_contact)
 
-        def sens(name: str) -> slice:
-            s = m.sensor(name)
-            return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
-
-        self._foot_force = [sens(n) for n in scene.FOOT_FORCE]
-        self._foot_pos = [sens(n) for n in scene.FOOT_POS]
-        self._foot_vel = [sens(n) for n in scene.FOOT_VEL]
-        self._bad_contact = [sens(f"{b}_contact").start for b in scene.TERMINATION_CONTACT_BODIES]
-
-        specs = [g1.joint_spec(j, cfg.gains) for j in self.joint_names]
-        self.effort_limit = np.array([s.effort_limit for s in specs])
-        self.joint_range = m.jnt_range[[m.joint(j).id for j in self.joint_names]].copy()
+        self.effort_limit = layout.effort_limit
+        self.joint_range = layout.joint_range
         tt = lambda x, dtype=torch.float32: torch.as_tensor(np.asarray(x), dtype=dtype, device=self._dev)  # noqa: E731
-        self.nominal_kp = tt([s.kp for s in specs])
-        self.nominal_kd = tt([s.kd for s in specs])
+        self.nominal_kp = tt(layout.nominal_kp)
+        self.nominal_kd = tt(layout.nominal_kd)
         self._effort = tt(self.effort_limit)
         self.kp = self.nominal_kp.repeat(num_envs, 1)
         self.kd = self.nominal_kd.repeat(num_envs, 1)
