@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from woi.data.images import save_image
-from woi.data.manifest import (Manifest, ManifestError, ManifestRow, SplitConfig, make_row, read_manifest,
+from woi.data.manifest import (Manifest, ManifestError, SplitConfig, make_row, read_manifest,
                                split_by_source)
 from woi.data.surfaces import SURFACE_NAMES, SURFACES, Surface, canonical_name, get_surface
 
@@ -91,11 +91,11 @@ def test_split_config_rejects_bad_fractions():
 
 
 def test_hf_export(tmp_path):
-    datasets = pytest.importorskip("datasets")
+    pytest.importorskip("datasets")
+    from woi.data.manifest import to_hf_dataset
+
     m = _dataset(tmp_path)
     split_by_source(m.rows, SplitConfig(0.6, 0.2, 0.2))
-    dd = to = None
-    from woi.data.manifest import to_hf_dataset
 
     dd = to_hf_dataset(m)
     assert set(dd) == {"train", "val", "test"}

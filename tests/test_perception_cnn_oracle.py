@@ -64,7 +64,7 @@ def test_shipped_cnn_checkpoint_loads_and_separates_ice_from_ceramic():
 
 
 def test_metrics_per_surface():
-    from woi.perception.evaluate import metrics, plot
+    from woi.perception.evaluate import metrics
 
     true = np.array([0.1, 0.1, 0.97, 0.97])
     res = metrics(true + np.array([0.1, -0.1, 0.0, -0.2]), true, ["icy", "icy", "ceramic_floor", "ceramic_floor"])

@@ -7,11 +7,10 @@ observations and its friction range (paper Table 1 and §4.1 ablations).
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field, replace
 
 from woi.assets.scene import CPU_SCENE, PAPER_SCENE
-from woi.envs.config import EnvConfig, FrictionConfig, OracleConfig
+from woi.envs.config import EnvConfig
 from woi.rl.config import ModelConfig, TrainConfig
 
 PRESETS = ("cpu", "paper")
@@ -76,9 +75,3 @@ def experiment(preset: str = "cpu", method: str = "woi") -> Experiment:
     env, model = _method_diff(method, env, train.model)
     return Experiment(preset, method, env, replace(train, model=model))
 
-
-def clone(exp: Experiment) -> Experiment:
-    return copy.deepcopy(exp)
-
-
-__all__ = ["Experiment", "experiment", "env_config", "PRESETS", "METHODS", "FrictionConfig", "OracleConfig"]

@@ -20,7 +20,7 @@ and its `tex_data` is rewritten and re-uploaded per scene, which keeps rendering
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np

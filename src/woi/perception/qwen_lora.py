@@ -29,7 +29,7 @@ import json
 import math
 import re
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -150,7 +150,6 @@ class QwenLora:
 
     def encode(self, images: np.ndarray, answers: list[str] | None = None) -> dict:
         """uint8 N×H×W×3 → model inputs on device (answers appended for text-mode training)."""
-        import torch
         from PIL import Image
 
         s = self.cfg.image_size
