@@ -58,6 +58,7 @@ from woi.eval.runner import EVAL_DOMAIN_RAND  # noqa: E402
 from woi.eval.scenarios import Scenario, parse_scenario  # noqa: E402
 from woi.perception.service import FrictionService, LatestFrame, ServiceConfig  # noqa: E402
 from woi.sim.base import SimState  # noqa: E402
+from woi.sim.layout import ModelLayout  # noqa: E402
 
 PHYSICS = ("policy", "full")
 PREDICTORS = ("cnn", "oracle")
@@ -150,24 +151,15 @@ class SimRobot:
         self.model, self.data = m, mujoco.MjData(m)
         self.sun = m.light("woi_sim_sun").id
         self.looks.bind(m)
-        self.joint_names = tuple(cfg.actuated_joints)
-        self.qpos_adr = np.array([m.joint(j).qposadr[0] for j in self.joint_names])
-        self.qvel_adr = np.array([m.joint(j).dofadr[0] for j in self.joint_names])
-        self.tile_ids = scene.tile_geom_ids(m, cfg.tiles)
+        # The training backends' layout of this model (joint addresses, sensor slices, tiles, gains).
+        lay = self.layout = ModelLayout.of(m, cfg)
+        self.joint_names = lay.joint_names
+        self.qpos_adr, self.qvel_adr = lay.qpos_adr, lay.qvel_adr
+        self.tile_ids = lay.tile_ids
         self.tile_edges = cfg.tiles.boundaries()
-        specs = [g1.joint_spec(j, cfg.gains) for j in self.joint_names]
-        self.kp = np.array([s.kp for s in specs])
-        self.kd = np.array([s.kd for s in specs])
-        self.effort_limit = np.array([s.effort_limit for s in specs])
-
-        def sens(name: str) -> slice:
-            s = m.sensor(name)
-            return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
-
-        self._foot_force = [sens(n) for n in scene.FOOT_FORCE]
-        self._foot_pos = [sens(n) for n in scene.FOOT_POS]
-        self._foot_vel = [sens(n) for n in scene.FOOT_VEL]
-        self._bad_contact = [sens(f"{b}_contact").start for b in scene.TERMINATION_CONTACT_BODIES]
+        self.kp, self.kd, self.effort_limit = lay.nominal_kp, lay.nominal_kd, lay.effort_limit
+        self._foot_force, self._foot_pos, self._foot_vel = lay.foot_force, lay.foot_pos, lay.foot_vel
+        self._bad_contact = list(lay.bad_contact)
         self.sensor_noise = sensor_noise
         self.gen = torch.Generator().manual_seed(seed)
         self.targets = cfg.default_joint_pos().copy()
@@ -248,7 +240,7 @@ class SimRobot:
         d.qpos[0:3] = base_pos if base_pos is not None else [0.0, 0.0, self.cfg.base_height]
         d.qpos[3:7] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
         if joint_pos is not None:
-            lo, hi = m.jnt_range[[m.joint(j).id for j in self.joint_names]].T
+            lo, hi = self.layout.joint_range.T
             d.qpos[self.qpos_adr] = np.clip(joint_pos, lo, hi)
         if base_lin_vel is not None:
             d.qvel[0:3] = base_lin_vel
