@@ -42,3 +42,20 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     run_dir = Path(run_dir)
     history = json.loads((run_dir / "curve.json").read_text())
     return plot_curve(history, out or run_dir / "curve.png", title=run_dir.name)
+
+
+def plot_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
+    """The curve stored in a checkpoint's history (a shipped checkpoint has no run dir beside it)."""
+    from woi.rl.checkpoint import load_checkpoint  # noqa: PLC0415
+
+    state = load_checkpoint(checkpoint)
+    return plot_curve(state["history"], out, title=f"{state['preset']}/{state['method']}")
+
+
+if __name__ == "__main__":
+    import sys
+
+    if len(sys.argv) != 3:
+        raise SystemExit("usage: python -m woi.rl.curve CHECKPOINT_OR_RUN_DIR OUT.png")
+    src = Path(sys.argv[1])
+    print(plot_run(src, sys.argv[2]) if (src / "curve.json").exists() else plot_checkpoint(src, sys.argv[2]))
