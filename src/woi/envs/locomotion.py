@@ -66,7 +66,7 @@ class LocomotionEnv(VecEnv):
         self.field_kind = torch.zeros(n, dtype=torch.long)
         self.mu_contact = torch.ones(n)
         self.oracle = fr.OraclePredictor(cfg.oracle, n, self.dt, self.gen)
-        self.field_sampler: FieldSampler = self._sample_training_field
+        self.field_sampler: FieldSampler | None = None    # None: the training draw (friction.sample_fields)
         self.start_x_range = cfg.start_x
         ocfg = cfg.observations
         self.obs_history = History(n, (3, j), ocfg.history_length)
@@ -212,11 +212,6 @@ class LocomotionEnv(VecEnv):
         log["Curriculum/mu_low"] = torch.tensor(fr.mu_low(self.cfg.friction, self.common_step_counter))
         log["Sim/unstable_total"] = torch.tensor(float(self.unstable_count))
 
-    def _sample_training_field(self, n: int, start_x: torch.Tensor, gen: torch.Generator, step: int):
-        field, kind = fr.sample_fields(n, self.cfg.friction, self.cfg.scene.tiles, start_x, gen, step)
-        self._last_kinds = kind
-        return field
-
     def _reset_envs(self, ids: torch.Tensor) -> None:
         cfg, k = self.cfg, len(ids)
         dr = cfg.domain_rand
@@ -226,10 +221,13 @@ class LocomotionEnv(VecEnv):
         start[:, 0] = lo + (hi - lo) * torch.rand(k, generator=self.gen)
         start[:, 2] = cfg.scene.base_height
         self.start_pos[ids] = start
-        self._last_kinds = torch.full((k,), -1)
-        field = self.field_sampler(k, start[:, 0], self.gen, self.common_step_counter)
+        if self.field_sampler is None:
+            field, kind = fr.sample_fields(k, cfg.friction, cfg.scene.tiles, start[:, 0], self.gen,
+                                           self.common_step_counter)
+        else:   # an evaluation scenario: no field type
+            field, kind = self.field_sampler(k, start[:, 0], self.gen, self.common_step_counter), torch.full((k,), -1)
         self.field[ids] = field
-        self.field_kind[ids] = self._last_kinds
+        self.field_kind[ids] = kind
         self.sim.set_friction(ids, field)
 
         joint = self.default_joint_pos.expand(k, -1).clone()
@@ -315,7 +313,7 @@ class LocomotionEnv(VecEnv):
     # ------------------------------------------------------------------ for evaluation and tools
     def set_field_sampler(self, sampler: FieldSampler | None, start_x: tuple[float, float] | None = None) -> None:
         """Replace the training friction draw (evaluation scenarios); None restores it."""
-        self.field_sampler = sampler or self._sample_training_field
+        self.field_sampler = sampler
         self.start_x_range = start_x or self.cfg.start_x
 
     def reset_all(self) -> TensorDict:
