@@ -81,7 +81,7 @@ def run_scenario(env: LocomotionEnv, policy: LoadedPolicy, scenario: Scenario, e
         mu_trace = {"mu_contact": [], "mu_est": [], "mu_pred": []}
         for _ in range(cfg.thresholds.episode_steps):
             actions = policy.act(obs)
-            mu_est = policy.estimate_friction(obs)
+            mu_est = policy.estimate_friction(obs[:1])   # the trace follows env 0 only
             obs, _, dones, _ = env.step(actions)
             s = env.step_state
             gravity = quat_rotate_inverse(s.base_quat, GRAVITY.expand(len(s.base_quat), 3))
