@@ -112,7 +112,8 @@ def evaluate_policy(policy: LoadedPolicy, cfg: EvalConfig, num_envs: int = 100,
     env = LocomotionEnv(eval_env_config(policy.exp.env, cfg, min(num_envs, cfg.episodes)))
     runs: dict[str, ScenarioRun] = {}
     with tqdm(total=cfg.episodes * len(scenarios), unit="ep", disable=not show_progress,
-              desc=f"eval {policy.exp.method}") as bar:
+              desc=f"eval {policy.exp.method}",
+              bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt} episodes [{elapsed}<{remaining}{postfix}]") as bar:
         for sc in scenarios:
             bar.set_postfix(scenario=sc.name)
             runs[sc.name] = run_scenario(env, policy, sc, cfg.episodes, cfg, bar)
