@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields, is_dataclass, replace
 
 import torch
 from rsl_rl.utils import resolve_callable
@@ -35,41 +35,24 @@ def experiment_from_checkpoint(state: dict) -> Experiment:
     checkpoint keeps working when config fields are added later, and a resumed run keeps its config
     even when the code's defaults changed)."""
     exp = experiment(state["preset"], state["method"])
-    _overlay(exp.env, state["experiment"]["env"])
-    _overlay(exp.train, state["experiment"]["train"])
+    exp.env = _merged(exp.env, state["experiment"]["env"])
+    exp.train = _merged(exp.train, state["experiment"]["train"])
     return exp
 
 
-def _overlay(obj, values: dict) -> None:
-    for key, value in values.items():
-        if not hasattr(obj, key):
-            continue
-        current = getattr(obj, key)
-        if hasattr(current, "__dataclass_fields__") and isinstance(value, dict):
-            if getattr(type(current), "__hash__", None) is not None and _is_frozen(current):
-                setattr(obj, key, _rebuild_frozen(current, value))
-            else:
-                _overlay(current, value)
-        elif isinstance(current, tuple) and isinstance(value, list):
-            setattr(obj, key, tuple(tuple(v) if isinstance(v, list) else v for v in value))
-        else:
-            setattr(obj, key, value)
-
-
-def _is_frozen(obj) -> bool:
-    return obj.__dataclass_params__.frozen
-
-
-def _rebuild_frozen(obj, values: dict):
+def _merged(obj, values: dict):
+    """A copy of dataclass `obj` (frozen or not) with the saved `values` (as `dataclasses.asdict`
+    wrote them) put back: nested dataclasses recursively, JSON lists back to tuples; saved keys
+    the dataclass no longer has are ignored."""
     changes = {}
     for f in fields(obj):
         if f.name not in values:
             continue
         cur, val = getattr(obj, f.name), values[f.name]
-        if hasattr(cur, "__dataclass_fields__") and isinstance(val, dict):
-            changes[f.name] = _rebuild_frozen(cur, val)
+        if is_dataclass(cur) and isinstance(val, dict):
+            changes[f.name] = _merged(cur, val)
         elif isinstance(cur, tuple) and isinstance(val, list):
-            changes[f.name] = tuple(val)
+            changes[f.name] = tuple(tuple(v) if isinstance(v, list) else v for v in val)
         else:
             changes[f.name] = val
     return replace(obj, **changes)
