@@ -385,3 +385,25 @@ def test_oracle_with_the_fitted_noise_model_stays_near_truth():
     err = (value - 0.5).abs()
     assert 0 < err.median() < 0.1         # noisy, but a fitted predictor's noise: small
     assert ((value >= 0) & (value <= 1)).all()
+
+
+def test_log_uniform_draw_puts_half_the_mass_below_the_geometric_mean():
+    # On [0.1, 1.0] the geometric mean is √0.1 ≈ 0.316: log-uniform puts ~50 % below it, uniform ~24 %.
+    for kind in ("uniform", "random_tiles"):
+        field_u, _ = draw(4000, only(kind))
+        field_l, _ = draw(4000, only(kind, distribution="log_uniform"))
+        below_u = (field_u[:, 8] < math.sqrt(0.1)).float().mean().item()
+        below_l = (field_l[:, 8] < math.sqrt(0.1)).float().mean().item()
+        assert below_u == pytest.approx(0.24, abs=0.03)
+        assert below_l == pytest.approx(0.50, abs=0.03)
+        assert field_l.min() >= 0.1 - 1e-6 and field_l.max() <= 1.0 + 1e-6
+    # A step down stays a step down: high in [√(lo·hi), hi], low in [lo, √(lo·hi)].
+    field, _ = draw(2000, only("high_to_low", distribution="log_uniform"))
+    assert (field[:, 0] >= field[:, -1]).all()
+
+
+def test_log_uniform_needs_a_positive_low_end():
+    with pytest.raises(ValueError, match="log_uniform"):
+        FrictionConfig(mu_range=(0.0, 1.0), distribution="log_uniform").validate()
+    with pytest.raises(ValueError, match="friction.distribution"):
+        FrictionConfig(distribution="gaussian").validate()

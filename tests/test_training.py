@@ -103,3 +103,25 @@ def test_sigterm_saves_the_finished_iterations(tmp_path):
     assert "interrupted" in out
     state = load_checkpoint(run / "checkpoints" / "latest.pt")
     assert state["iteration"] >= 1 and state["env_steps"] == state["iteration"] * 32
+
+
+def test_periodic_walking_evaluation_keeps_the_best_checkpoint(tmp_path, monkeypatch):
+    from woi.eval.config import EvalConfig, EvalThresholds
+    from woi.eval.selection import SelectionConfig
+    # Short episodes keep the test fast; the scoring is woi.eval.selection's own.
+    monkeypatch.setattr(SelectionConfig, "eval_config", lambda self: EvalConfig(
+        episodes=self.episodes, scenarios=("mu=1.0", "1.0->0.1"), seed=self.seed,
+        thresholds=EvalThresholds(episode_steps=60)))
+    exp = tiny()
+    exp.train.eval_interval, exp.train.eval_episodes = 1, 1
+    trainer = Trainer(exp, tmp_path / "r", quiet=True)
+    scores = []
+    original = trainer.evaluate_and_keep_best
+    trainer.evaluate_and_keep_best = lambda: scores.append(original()) or scores[-1]
+    trainer.learn(2)
+    assert len(scores) == 2 and all(0.0 <= s <= 100.0 for s in scores)
+    best = load_checkpoint(tmp_path / "r" / "checkpoints" / "best.pt")
+    assert best["best_score"] == max(scores)
+    assert best["iteration"] == 1 + scores.index(max(scores))   # the first of equal scores is kept
+    resumed = Trainer(exp, tmp_path / "r", resume=True, quiet=True)
+    assert resumed.best_score == max(scores)

@@ -13,6 +13,7 @@ SUBCOMMAND_MODULES = (
     "woi.sim.cli",         # woi sim …      (physics smoke run, the default main job)
     "woi.rl.cli",          # woi train, woi export
     "woi.eval.cli",        # woi eval
+    "woi.eval.selection",  # woi select
     "woi.play",            # woi play
     "woi.data.cli",        # woi dataset …
     "woi.perception.cli",  # woi predictor …

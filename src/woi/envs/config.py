@@ -45,6 +45,9 @@ class CommandConfig:
                "must be >= 0")
 
 
+MU_DISTRIBUTIONS = ("uniform", "log_uniform")
+
+
 @dataclass
 class FrictionConfig:
     """Friction fields over the floor tiles, drawn per episode."""
@@ -62,6 +65,9 @@ class FrictionConfig:
     # mu_range[0] over `curriculum_steps` control steps of the vector env (0 disables it).
     curriculum_start_low: float = 0.1
     curriculum_steps: int = 0
+    # How each μ is drawn inside its range: "uniform" (the paper) or "log_uniform", which puts as much
+    # mass on [0.1, 0.3] as on [0.3, 1.0] — sliding scales with μ, so ice needs the samples.
+    distribution: str = "uniform"
 
     def validate(self) -> None:
         lo, hi = self.mu_range
@@ -76,6 +82,11 @@ class FrictionConfig:
         _check(0.0 <= self.curriculum_start_low <= 2.0, "friction.curriculum_start_low",
                self.curriculum_start_low, "must be in [0, 2]")
         _check(self.curriculum_steps >= 0, "friction.curriculum_steps", self.curriculum_steps, "must be >= 0")
+        _check(self.distribution in MU_DISTRIBUTIONS, "friction.distribution", self.distribution,
+               f"choose one of {MU_DISTRIBUTIONS}")
+        _check(self.distribution != "log_uniform" or (lo > 0 and self.curriculum_start_low > 0),
+               "friction.mu_range / curriculum_start_low", (self.mu_range, self.curriculum_start_low),
+               "log_uniform needs every low end > 0")
         if self.curriculum_steps > 0:
             _check(self.curriculum_start_low <= hi, "friction.curriculum_start_low", self.curriculum_start_low,
                    f"must be <= friction.mu_range high ({hi})")

@@ -50,11 +50,17 @@ def sample_fields(n: int, cfg: FrictionConfig, tiles: TileConfig, start_x: torch
     probs = torch.tensor([cfg.p_uniform, cfg.p_high_to_low, cfg.p_low_to_high, cfg.p_random_tiles])
     kind = torch.multinomial(probs / probs.sum(), n, replacement=True, generator=generator)
     u = lambda *shape: torch.rand(*shape, generator=generator)  # noqa: E731
+    log = cfg.distribution == "log_uniform"
+
+    def draw(a: float | torch.Tensor, b: float | torch.Tensor, *shape: int) -> torch.Tensor:
+        """μ in [a, b], uniform or log-uniform per cfg.distribution."""
+        return a * (b / a) ** u(*shape) if log else a + (b - a) * u(*shape)
+
     centres = tile_centres(tiles)[None, :] - start_x[:, None]          # relative to each start
-    mid = 0.5 * (lo + hi)
-    mu_a = lo + (hi - lo) * u(n)
-    high = mid + (hi - mid) * u(n)
-    low = lo + (mid - lo) * u(n)
+    mid = math.sqrt(lo * hi) if log else 0.5 * (lo + hi)   # splits the range's mass in half
+    mu_a = draw(lo, hi, n)
+    high = draw(mid, hi, n)
+    low = draw(lo, mid, n)
     d0, d1 = cfg.transition_distance
     dist = d0 + (d1 - d0) * u(n)
     before = centres < dist[:, None]
@@ -72,7 +78,7 @@ def sample_fields(n: int, cfg: FrictionConfig, tiles: TileConfig, start_x: torch
         lengths = s0 + (s1 - s0) * u(m, max_segments)
         # Segment ends relative to the start; the robot starts somewhere inside the first segment.
         ends = torch.cumsum(lengths, dim=1) - lengths[:, :1] * u(m, 1)
-        values = lo + (hi - lo) * u(m, max_segments + 1)
+        values = draw(lo, hi, m, max_segments + 1)
         seg = torch.searchsorted(ends.contiguous(), centres[rnd].contiguous())
         field[rnd] = torch.gather(values, 1, seg.clamp(max=max_segments))
     return field, kind

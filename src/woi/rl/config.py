@@ -55,7 +55,10 @@ class TrainConfig:
     num_steps_per_env: int = 24
     max_iterations: int = 3000
     save_interval: int = 50           # iterations between checkpoints
-    eval_interval: int = 0            # iterations between quick walking evaluations (0: off)
+    # Iterations between short walking evaluations that keep checkpoints/best.pt (0: off), and
+    # their episodes per scenario (woi.eval.selection; ~4 × 1000 steps of `eval_episodes` envs).
+    eval_interval: int = 0
+    eval_episodes: int = 16
     seed: int = 0
     # torch threads for the PPO update (0: all cores). 1 on the 2-core machine: with MuJoCo's pool
     # threads alive, 2 torch threads made the update 2.5× slower (measured 27 s vs 10.5 s).
@@ -66,6 +69,9 @@ class TrainConfig:
         self.model.validate()
         if self.num_steps_per_env < 1:
             raise ValueError(f"num_steps_per_env = {self.num_steps_per_env}: must be >= 1")
+        if self.eval_interval < 0 or self.eval_episodes < 1:
+            raise ValueError(f"eval_interval = {self.eval_interval}, eval_episodes = {self.eval_episodes}: "
+                             "need eval_interval >= 0 and eval_episodes >= 1")
 
     def rsl_rl_dict(self, obs_keys) -> dict:
         """The dict rsl_rl's PPO.construct_algorithm expects."""

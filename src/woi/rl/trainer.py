@@ -17,6 +17,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import json
+import math
 import os
 import signal
 import subprocess
@@ -117,6 +118,7 @@ class Trainer:
         self.env_steps = 0
         self.wall_seconds = 0.0
         self.history: list[dict] = []     # one row per iteration: the training curve
+        self.best_score = -math.inf       # of the periodic walking evaluation (train.eval_interval)
         if resume:
             self._resume()
         elif self.is_main:
@@ -144,6 +146,7 @@ class Trainer:
             "num_actions": self.env.num_actions,
             "rsl_cfg": self.rsl_cfg,
             "rng": {"torch": torch.get_rng_state(), "env": self.env.gen.get_state()},
+            "best_score": self.best_score,
         }
 
     def save(self, name: str | None = None) -> Path | None:
@@ -165,8 +168,37 @@ class Trainer:
         self.wall_seconds = state["wall_seconds"]
         self.history = state["history"]
         self.env.common_step_counter = state["common_step_counter"]
+        self.best_score = state.get("best_score", -math.inf)
         torch.set_rng_state(state["rng"]["torch"])
         self.env.gen.set_state(state["rng"]["env"])
+
+    def evaluate_and_keep_best(self) -> float:
+        """Score the current policy by a short walking evaluation (woi.eval.selection) and keep it as
+        checkpoints/best.pt when it beats every earlier score; logs Eval/* scalars."""
+        from woi.eval.selection import SelectionConfig, score_policy  # noqa: PLC0415
+        from woi.rl.policy import LoadedPolicy  # noqa: PLC0415
+        tc = self.exp.train
+        policy = LoadedPolicy(self.alg.get_policy(), self.exp, {"iteration": self.iteration,
+                                                                  "env_steps": self.env_steps})
+        self.alg.eval_mode()       # forward only: nothing of the policy changes
+        try:
+            with torch.inference_mode(), torch_threads(1):
+                score, results = score_policy(policy, SelectionConfig(episodes=tc.eval_episodes))
+        finally:
+            self.alg.train_mode()
+        if self.writer is not None:
+            self.writer.add_scalar("Eval/score", score, self.iteration)
+            for name, r in results.items():
+                self.writer.add_scalar(f"Eval/{name}/E_succ", r.E_succ, self.iteration)
+                self.writer.add_scalar(f"Eval/{name}/E_surv", r.E_surv, self.iteration)
+        line = " ".join(f"{n} {r.E_succ:.0f}/{r.E_surv:.0f}" for n, r in results.items())
+        better = score > self.best_score
+        if better:
+            self.best_score = score
+            save_checkpoint(self.state_dict(), self.ckpt_dir / "best.pt")
+        tqdm.write(f"eval at {self.iteration}: score {score:.1f} (succ/surv %: {line})"
+                   + (" — new best, saved best.pt" if better else f" — best {self.best_score:.1f}"))
+        return score
 
     # ------------------------------------------------------------------ the loop
     def learn(self, iterations: int, time_limit_s: float | None = None) -> list[dict]:
@@ -247,6 +279,8 @@ class Trainer:
                                 sps=f"{row['steps_per_s']:.0f}")
                 if self.iteration % tc.save_interval == 0:
                     self.save()
+                if tc.eval_interval and self.iteration % tc.eval_interval == 0 and self.is_main:
+                    self.evaluate_and_keep_best()
                 stop = time_limit_s is not None and time.time() - t_start > time_limit_s
                 if self.multi_gpu:   # rank 0's clock decides, or a rank left behind waits forever in all_reduce
                     flag = torch.tensor([int(stop)], device=self.device)

@@ -1,0 +1,103 @@
+"""Choosing checkpoints by how they walk, not by training reward.
+
+PPO's reward curve is a poor guide on this task: on the CPU run the reward kept rising while the
+policy regressed from 8–10 m to 3 m in 20 s on μ = 1.0 (TRAINING.md, session 1). So checkpoints are
+ranked by a short evaluation of the paper's protocol on the scenarios that separate policies — high
+friction, moderate, ice, and the step onto ice — on a seed other than the results' (seed 0), so the
+draw that reports a policy is not the draw that chose it.
+
+Used by the trainer (`train.eval_interval`: keeps checkpoints/best.pt) and by `woi select`, which ranks
+the checkpoints a run has already written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from woi.eval.config import EvalConfig
+from woi.eval.metrics import ScenarioResult
+
+SELECTION_SCENARIOS = ("mu=1.0", "mu=0.3", "mu=0.1", "1.0->0.1")
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    episodes: int = 16
+    scenarios: tuple[str, ...] = SELECTION_SCENARIOS
+    seed: int = 1          # not the results' seed (0)
+
+    def eval_config(self) -> EvalConfig:
+        return EvalConfig(episodes=self.episodes, scenarios=self.scenarios, seed=self.seed)
+
+
+def selection_score(results: dict[str, ScenarioResult]) -> float:
+    """Mean over scenarios of (E_succ + E_surv) / 2, in percent: success counts, and so does staying
+    up where no policy succeeds yet (ice, early in training)."""
+    if not results:
+        raise ValueError("selection_score needs at least one scenario result")
+    return sum((r.E_succ + r.E_surv) / 2 for r in results.values()) / len(results)
+
+
+def score_policy(policy, cfg: SelectionConfig = SelectionConfig(),
+                 show_progress: bool = False) -> tuple[float, dict[str, ScenarioResult]]:
+    """Score a LoadedPolicy: (selection score, results by scenario)."""
+    from woi.eval.runner import evaluate_policy  # noqa: PLC0415 — heavy (the env)
+    runs = evaluate_policy(policy, cfg.eval_config(), num_envs=cfg.episodes, show_progress=show_progress)
+    results = {name: run.metrics.summarize(name) for name, run in runs.items()}
+    return selection_score(results), results
+
+
+def checkpoints_of(path: str | Path) -> list[Path]:
+    """A run directory's numbered checkpoints in order (or the given files)."""
+    path = Path(path)
+    if path.is_file():
+        return [path]
+    folder = path / "checkpoints" if (path / "checkpoints").is_dir() else path
+    found = sorted(folder.glob("model_*.pt"))
+    if not found:
+        raise FileNotFoundError(f"no model_*.pt checkpoints in {folder}")
+    return found
+
+
+def _select(args: argparse.Namespace) -> int:
+    cfg = SelectionConfig(episodes=args.episodes, seed=args.seed,
+                          scenarios=tuple(args.scenarios) if args.scenarios else SELECTION_SCENARIOS)
+    cfg.eval_config()                                   # bad scenarios fail before any simulation
+    paths = [p for item in args.runs for p in checkpoints_of(item)]
+    if args.last:
+        paths = paths[-args.last:]
+    paths = paths[::args.every]
+    from tqdm import tqdm  # noqa: PLC0415
+
+    from woi.rl.policy import load_policy  # noqa: PLC0415
+    rows = []
+    for path in tqdm(paths, unit="ckpt", desc="select"):
+        policy = load_policy(path)
+        score, results = score_policy(policy, cfg)
+        rows.append({"checkpoint": str(path), "iteration": policy.checkpoint.get("iteration"),
+                     "env_steps": policy.checkpoint.get("env_steps"), "score": round(score, 2),
+                     **{f"{n} succ/surv": f"{r.E_succ:.0f}/{r.E_surv:.0f}" for n, r in results.items()}})
+        tqdm.write(" ".join(f"{k}={v}" for k, v in rows[-1].items()))
+    best = max(rows, key=lambda r: (r["score"], r["iteration"] or 0))
+    print(f"best: {best['checkpoint']} (score {best['score']}; {cfg.episodes} episodes per scenario, seed {cfg.seed})")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"config": vars(cfg) | {"scenarios": list(cfg.scenarios)},
+                                               "rows": rows, "best": best}, indent=1))
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("select", help="rank a run's checkpoints by a short walking evaluation")
+    p.add_argument("runs", nargs="+", help="run directories or checkpoint files")
+    p.add_argument("--episodes", type=int, default=SelectionConfig.episodes, help="episodes per scenario")
+    p.add_argument("--scenarios", nargs="*", default=None,
+                   help=f"scenarios (default: {' '.join(SELECTION_SCENARIOS)})")
+    p.add_argument("--seed", type=int, default=SelectionConfig.seed, help="evaluation seed (results use 0)")
+    p.add_argument("--last", type=int, default=0, help="only the last N checkpoints")
+    p.add_argument("--every", type=int, default=1, help="every k-th checkpoint")
+    p.add_argument("--json", default=None, help="write the ranking here")
+    p.set_defaults(func=_select)
+

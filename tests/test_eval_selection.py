@@ -1,0 +1,42 @@
+"""Checkpoint selection by a short walking evaluation: the score, the checkpoint listing, bad input."""
+
+from __future__ import annotations
+
+import pytest
+
+from woi.eval.scenarios import ScenarioError
+from woi.eval.metrics import ScenarioResult
+from woi.eval.selection import SelectionConfig, checkpoints_of, selection_score
+
+
+def result(name, succ, surv):
+    return ScenarioResult(scenario=name, n_episodes=10, E_surv=surv, E_succ=succ, E_stuck=surv - succ,
+                          E_slip=0.0, E_slip_episode_mean=0.0, E_fall=100 - surv, T_trial=8.0,
+                          T_trial_std=0.0, mean_distance=5.0, slip_steps=0, contact_steps=1, n_truncated=0)
+
+
+def test_score_is_the_mean_of_success_and_survival_over_scenarios():
+    # (100 + 100) / 2 = 100 on high μ; (0 + 60) / 2 = 30 on ice → mean 65.
+    assert selection_score({"mu=1.0": result("mu=1.0", 100, 100), "mu=0.1": result("mu=0.1", 0, 60)}) == 65.0
+    # Staying up on ice beats falling there, at equal success elsewhere.
+    up = {"a": result("a", 90, 90), "b": result("b", 0, 80)}
+    down = {"a": result("a", 90, 90), "b": result("b", 0, 10)}
+    assert selection_score(up) > selection_score(down)
+    with pytest.raises(ValueError):
+        selection_score({})
+
+
+def test_checkpoints_of_lists_a_runs_numbered_checkpoints_in_order(tmp_path):
+    ckpts = tmp_path / "run" / "checkpoints"
+    ckpts.mkdir(parents=True)
+    for name in ("model_00100.pt", "model_00025.pt", "latest.pt", "best.pt"):
+        (ckpts / name).write_bytes(b"")
+    assert [p.name for p in checkpoints_of(tmp_path / "run")] == ["model_00025.pt", "model_00100.pt"]
+    assert checkpoints_of(ckpts / "best.pt") == [ckpts / "best.pt"]
+    with pytest.raises(FileNotFoundError, match="no model_"):
+        checkpoints_of(tmp_path)
+
+
+def test_bad_selection_scenario_fails_before_simulation():
+    with pytest.raises(ScenarioError, match="mu=7"):
+        SelectionConfig(scenarios=("mu=7",)).eval_config()
