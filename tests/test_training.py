@@ -125,3 +125,18 @@ def test_periodic_walking_evaluation_keeps_the_best_checkpoint(tmp_path, monkeyp
     assert best["iteration"] == 1 + scores.index(max(scores))   # the first of equal scores is kept
     resumed = Trainer(exp, tmp_path / "r", resume=True, quiet=True)
     assert resumed.best_score == max(scores)
+
+
+@pytest.mark.parametrize("method", ["woi", "dwl"])
+def test_cached_detached_features_give_the_same_update(tmp_path, method):
+    # μ_est (WoI) and the world-model latent (DWL) are computed once per update instead of once per
+    # minibatch; the trained parameters must not change.
+    runs = {}
+    for cache in (True, False):
+        trainer = Trainer(tiny(method=method), tmp_path / f"{method}{cache}", quiet=True)
+        trainer.alg.cache_detached_features = cache
+        trainer.learn(2)
+        runs[cache] = trainer.alg.actor.state_dict()
+        assert "detached_features" not in trainer.alg.storage.observations.keys()
+    for name, value in runs[True].items():
+        assert torch.allclose(value, runs[False][name], atol=1e-6), name

@@ -25,6 +25,12 @@ from tensordict import TensorDict
 from woi.models.encoders import make_encoder
 from woi.models.estimator import FrictionEstimator
 
+# Observation key under which AuxiliaryPPO puts an actor's detached features (μ_est, the DWL latent),
+# computed once per update: they carry no PPO gradient and their modules do not change during the PPO
+# epochs, so recomputing them for every minibatch only cost time (the estimator's LSTM was ~14 % of
+# the update).
+CACHED_FEATURES = "detached_features"
+
 
 class WoIActor(MLPModel):
     """Groups: `policy` (B, D) is required; `history` (B, 3, J, L), `mu_pred` (B, 1) and `estimator`
@@ -69,9 +75,15 @@ class WoIActor(MLPModel):
         if self.use_mu_pred:
             parts.append(obs["mu_pred"])
         if self.use_estimator:
-            with torch.no_grad():   # = detach: no action-loss gradient reaches the estimator
-                parts.append(self.estimator(obs["estimator"]))
+            parts.append(self.detached_features(obs))
         return torch.cat(parts, dim=-1)
+
+    def detached_features(self, obs: TensorDict) -> torch.Tensor:
+        """μ_est, detached: no action-loss gradient reaches the estimator."""
+        if CACHED_FEATURES in obs.keys():
+            return obs[CACHED_FEATURES]
+        with torch.no_grad():
+            return self.estimator(obs["estimator"])
 
     def update_normalization(self, obs: TensorDict) -> None:
         if self.obs_normalization:
@@ -141,7 +153,14 @@ class DWLActor(MLPModel):
         return self.world_encoder(self.history_normalizer(obs["history"].flatten(1)))
 
     def get_latent(self, obs, masks=None, hidden_state=None):
-        return torch.cat([self.obs_normalizer(obs["policy"]), self.encode(obs).detach()], dim=-1)
+        return torch.cat([self.obs_normalizer(obs["policy"]), self.detached_features(obs)], dim=-1)
+
+    def detached_features(self, obs: TensorDict) -> torch.Tensor:
+        """The world-model latent, detached: the reconstruction alone trains the encoder."""
+        if CACHED_FEATURES in obs.keys():
+            return obs[CACHED_FEATURES]
+        with torch.no_grad():
+            return self.encode(obs)
 
     def update_normalization(self, obs):
         if self.obs_normalization:

@@ -17,18 +17,36 @@ import torch.nn as nn
 ENCODERS = ("cnn2d", "cnn1d", "lstm", "none")
 
 
+class PoolAsMatmul(nn.Module):
+    """nn.AdaptiveAvgPool2d(out) + Flatten for a fixed input size, as one matmul with the pooling
+    matrix. The same function, but its backward is a matmul: torch's adaptive-pool backward on the CPU
+    took ~15 % of the PPO update (profiled at 256 envs). The matrix is a non-persistent buffer, so
+    checkpoints are unchanged."""
+
+    def __init__(self, in_hw: tuple[int, int], out_hw: tuple[int, int]):
+        super().__init__()
+        n = in_hw[0] * in_hw[1]
+        basis = torch.eye(n).reshape(n, 1, *in_hw)
+        self.register_buffer("matrix", nn.functional.adaptive_avg_pool2d(basis, out_hw).reshape(n, -1),
+                             persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x.flatten(2) @ self.matrix).flatten(1)     # (B, C, H·W) → (B, C·h·w)
+
+
 class CNN2dEncoder(nn.Module):
     def __init__(self, channels: int, joints: int, length: int, latent_dim: int = 32,
                  conv_channels: tuple[int, int] = (8, 16), pool: tuple[int, int] = (4, 4), stride: int = 2):
         super().__init__()
         c1, c2 = conv_channels
+        conv_hw = ((joints - 1) // stride + 1, (length - 1) // stride + 1)   # after the strided conv
+        out_hw = (min(pool[0], joints), min(pool[1], length))
         self.net = nn.Sequential(
             nn.Conv2d(channels, c1, kernel_size=3, padding=1, stride=stride), nn.ELU(),
             nn.Conv2d(c1, c2, kernel_size=3, padding=1), nn.ELU(),
-            nn.AdaptiveAvgPool2d((min(pool[0], joints), min(pool[1], length))),
-            nn.Flatten(),
+            PoolAsMatmul(conv_hw, out_hw),
         )
-        flat = c2 * min(pool[0], joints) * min(pool[1], length)
+        flat = c2 * out_hw[0] * out_hw[1]
         self.head = nn.Sequential(nn.Linear(flat, latent_dim), nn.ELU())
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:

@@ -12,8 +12,12 @@ from __future__ import annotations
 import torch
 from rsl_rl.algorithms import PPO
 
+from woi.models.actor import CACHED_FEATURES
+
 
 class AuxiliaryPPO(PPO):
+    cache_detached_features = True   # False: recompute them per minibatch (same result, slower)
+
     def __init__(self, *args, aux_learning_rate: float = 1e-3, aux_epochs: int = 2,
                  aux_mini_batches: int = 4, **kwargs):
         super().__init__(*args, **kwargs)
@@ -51,7 +55,16 @@ class AuxiliaryPPO(PPO):
 
     def update(self) -> dict[str, float]:
         aux = self.update_auxiliary()   # before PPO: its update clears the rollout storage
-        losses = super().update()
+        obs = self.storage.observations
+        features = getattr(self.actor, "detached_features", None)
+        if self.cache_detached_features and features is not None and self.aux_optimizer is not None:
+            with torch.no_grad():       # once for the rollout instead of once per PPO minibatch
+                obs[CACHED_FEATURES] = features(obs.flatten(0, 1)).reshape(*obs.batch_size, -1)
+        try:
+            losses = super().update()
+        finally:
+            if CACHED_FEATURES in obs.keys():
+                del obs[CACHED_FEATURES]
         losses.update(aux)
         return losses
 
