@@ -276,3 +276,23 @@ def test_env_clips_total_at_zero_when_only_positive():
             assert not dones.any() and check(reward), reward
         finally:
             env.close()
+
+
+def test_fall_penalty_is_added_after_the_clip():
+    # legged_gym: only_positive clips the sum of the other terms at 0, then adds the termination term,
+    # so a fall costs its penalty even when the rest is clipped.
+    from woi.envs.locomotion import LocomotionEnv
+
+    scales = {"alive": 0.0, "orientation": -100.0, "termination": -50.0}
+    cfg = EnvConfig(num_envs=2, domain_rand=DomainRandConfig(enabled=False),
+                    observations=ObservationConfig(noise=False),
+                    rewards=RewardConfig(scales=scales, only_positive=True))
+    env = LocomotionEnv(cfg)
+    try:
+        q = torch.stack([quat_roll(0.5), quat_roll(1.4)])      # the second is beyond max_tilt: a fall
+        env.sim.reset(torch.arange(2), torch.tensor([[0.0, 0.0, 2.0]] * 2), q, env.default_joint_pos.expand(2, -1))
+        _, reward, dones, _ = env.step(torch.zeros(2, env.num_actions))
+        assert dones.tolist() == [False, True]
+        torch.testing.assert_close(reward, torch.tensor([0.0, -50.0 * env.dt]))
+    finally:
+        env.close()

@@ -192,14 +192,16 @@ class LocomotionEnv(VecEnv):
     def _rewards(self, s: SimState, terminated: torch.Tensor) -> torch.Tensor:
         ctx = self.reward_context(terminated)
         total = torch.zeros(self.num_envs)
+        after_clip = torch.zeros(self.num_envs)
         for name, scale in self.reward_scales.items():
             value = rw.TERMS[name](s, ctx) * (scale * self.dt)
             value = torch.nan_to_num(value, nan=0.0, posinf=0.0, neginf=0.0)
-            total += value
+            # The fall penalty is added after the clip at 0, as legged_gym does; inside it, it would vanish.
+            (after_clip if name == "termination" else total).add_(value)
             self.episode_sums[name] += value
         if self.cfg.rewards.only_positive:
             total = total.clamp(min=0.0)
-        return total
+        return total + after_clip
 
     def _log_episodes(self, ids: torch.Tensor) -> None:
         log = self.extras["log"]
