@@ -253,3 +253,13 @@ def test_plots_on_synthetic_episodes(tmp_path):
     _png_ok(plot_contact_foot_speed(series["mu=0.1"], tmp_path / "one.png"))
     with pytest.raises(ValueError, match="1-D of equal length"):
         plot_friction_estimate(tmp_path / "bad.png", mu_contact, mu_est[:10])
+
+
+def test_budget_note_names_each_methods_training(tmp_path):
+    from woi.eval.tables import budget_note, save_results
+
+    a = save_results(tmp_path / "results_woi.json", {"woi": {}}, {"env_steps": 37_100_000, "iteration": 6040})
+    b = save_results(tmp_path / "results_leggedgym.json", {"leggedgym": {}}, {})
+    note = budget_note(a, b)
+    assert note == "Training budgets — woi: 37.1M env steps, iteration 6040; leggedgym: budget unknown."
+    assert budget_note() == ""

@@ -38,10 +38,13 @@ def _eval(args: argparse.Namespace) -> int:
         for name, r in results[key].items():
             print(f"{key:>14} {name:>10}: surv {r.E_surv:5.1f}  succ {r.E_succ:5.1f}  stuck {r.E_stuck:5.1f}  "
                   f"slip {r.E_slip:5.2f}  T_trial {r.T_trial:5.2f} s  (N={r.N})")
-    all_results = tables.load_results(*sorted(out.glob("results_*.json")))
-    paths = tables.write_table2(out, all_results, cfg.thresholds)
+    result_files = sorted(out.glob("results_*.json"))
+    all_results = tables.load_results(*result_files)
+    note = tables.budget_note(*result_files)
+    paths = tables.write_table2(out, all_results, cfg.thresholds, note=note)
     if any(m in all_results for m in ("wo_vlm", "wo_estimator", "wo_both", "woi_1dcnn", "woi_lstm")):
-        paths.update({f"table3_{k}": v for k, v in tables.write_table3(out, all_results, cfg.thresholds).items()})
+        paths.update({f"table3_{k}": v for k, v in
+                      tables.write_table3(out, all_results, cfg.thresholds, note=note).items()})
     plots.plot_outcome_bars(all_results, out / "outcomes.png")
     plots.plot_contact_foot_speed(speeds, out / "contact_foot_speed.png", v_slip=cfg.thresholds.slip_speed_mps)
     for key, runs in traces.items():

@@ -266,6 +266,22 @@ def save_results(path: str | Path, results: Results, metadata: Mapping | None = 
     return path
 
 
+def budget_note(*paths: str | Path) -> str:
+    """One line naming each method's training budget (env steps, iteration) from the results files'
+    metadata, so that a table says how much training stands behind each row."""
+    parts = []
+    for path in paths:
+        data = json.loads(Path(path).read_text())
+        meta = data.get("metadata", {})
+        for method in data.get("results", {}):
+            steps = meta.get("env_steps")
+            budget = f"{steps / 1e6:.1f}M env steps" if steps else "budget unknown"
+            if meta.get("iteration"):
+                budget += f", iteration {meta['iteration']}"
+            parts.append(f"{method}: {budget}")
+    return "Training budgets — " + "; ".join(parts) + "." if parts else ""
+
+
 def load_results(*paths: str | Path) -> dict[str, dict[str, ScenarioResult]]:
     """Read and merge results files; a method × scenario present twice is an error."""
     merged: dict[str, dict[str, ScenarioResult]] = {}
