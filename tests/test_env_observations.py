@@ -286,3 +286,17 @@ def test_group_shapes_for_each_preset(scene, j):
         np.testing.assert_allclose(obs["history"][:, 0, :, -1].numpy(), q.numpy(), atol=1e-6)
     finally:
         env.close()
+
+
+def test_nonfinite_observation_is_zeroed_and_counted_once_per_env_step():
+    # A NaN command reaches several groups (policy, critic); it is one bad env-step, not a physics fault.
+    env = LocomotionEnv(EnvConfig(num_envs=3, domain_rand=DomainRandConfig(enabled=False)))
+    try:
+        env.step(torch.zeros(3, env.num_actions))
+        unstable = env.unstable_count
+        env.commands[1, 0] = float("nan")
+        obs, *_ = env.step(torch.zeros(3, env.num_actions))
+        assert all(torch.isfinite(v).all() for v in obs.values())
+        assert env.nonfinite_obs_count == 1 and env.unstable_count == unstable
+    finally:
+        env.close()

@@ -304,12 +304,14 @@ class LocomotionEnv(VecEnv):
             "privileged": privileged,
             "mu_contact": ob.mu_contact(clean, ctx),
         }, batch_size=[self.num_envs])
+        bad = torch.zeros(self.num_envs, dtype=torch.bool)
         for key, value in obs.items():
-            if not torch.isfinite(value).all():
-                bad = (~torch.isfinite(value.reshape(self.num_envs, -1))).any(dim=1)
+            finite = torch.isfinite(value.reshape(self.num_envs, -1)).all(dim=1)
+            if not finite.all():
+                bad |= ~finite
                 obs[key] = torch.nan_to_num(value, nan=0.0, posinf=0.0, neginf=0.0)
-                self.unstable_count += int(bad.sum())
-                self.nonfinite_obs_count += int(bad.sum())
+        # Counted once per env-step, apart from the physics' own instabilities (unstable_count).
+        self.nonfinite_obs_count += int(bad.sum())
         self.obs = obs
 
     # ------------------------------------------------------------------ for evaluation and tools
