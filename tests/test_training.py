@@ -140,3 +140,14 @@ def test_cached_detached_features_give_the_same_update(tmp_path, method):
         assert "detached_features" not in trainer.alg.storage.observations.keys()
     for name, value in runs[True].items():
         assert torch.allclose(value, runs[False][name], atol=1e-6), name
+
+
+def test_resume_with_a_fixed_schedule_uses_the_configured_learning_rate(tmp_path):
+    Trainer(tiny(), tmp_path / "r", quiet=True).learn(1)          # adaptive: the rate moved from 1e-3
+    exp = tiny()
+    exp.train.ppo.schedule, exp.train.ppo.learning_rate = "fixed", 3e-4
+    resumed = Trainer(exp, tmp_path / "r", resume=True, quiet=True)
+    assert resumed.alg.learning_rate == 3e-4
+    assert all(g["lr"] == 3e-4 for g in resumed.alg.optimizer.param_groups)
+    resumed.learn(1)
+    assert resumed.history[-1]["learning_rate"] == 3e-4

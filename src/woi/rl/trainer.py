@@ -163,6 +163,12 @@ class Trainer:
         state = load_checkpoint(self.ckpt_dir / "latest.pt", expect_preset=self.exp.preset,
                                 expect_method=self.exp.method)
         self.alg.load(state["alg"], None, strict=True)
+        if self.exp.train.ppo.schedule != "adaptive":
+            # rsl_rl restores the saved rate with the optimiser; a fixed schedule means the configured
+            # one (e.g. a lower rate set with --set to fine-tune a resumed run).
+            self.alg.learning_rate = self.exp.train.ppo.learning_rate
+            for group in self.alg.optimizer.param_groups:
+                group["lr"] = self.alg.learning_rate
         self.iteration = state["iteration"]
         self.env_steps = state["env_steps"]
         self.wall_seconds = state["wall_seconds"]
