@@ -103,7 +103,7 @@ def register(sub) -> None:
     p.add_argument("--set", nargs="+", metavar="PATH=VALUE",
                    help="override config fields, e.g. env.rewards.tracking_sigma=0.5 (kept in the run's checkpoints)")
     p.add_argument("--update-threads", type=int, default=None,
-                   help="torch threads for the PPO update (0: all cores; the preset's default is 1, for 2 cores)")
+                   help="torch threads for the PPO update (default 0: all cores; 1 when another process shares the cores)")
     p.add_argument("--backend", choices=("mujoco_cpu", "mujoco_warp"), default="mujoco_cpu",
                    help="physics: native MuJoCo on CPU threads, or MuJoCo Warp (on the GPU when there is one)")
     p.set_defaults(func=_train)

@@ -60,9 +60,10 @@ class TrainConfig:
     eval_interval: int = 0
     eval_episodes: int = 16
     seed: int = 0
-    # torch threads for the PPO update (0: all cores). 1 on the 2-core machine: with MuJoCo's pool
-    # threads alive, 2 torch threads made the update 2.5× slower (measured 27 s vs 10.5 s).
-    update_threads: int = 1
+    # torch threads for the PPO update (0: all cores; MuJoCo's pool is idle then). On the 2-core
+    # machine, unloaded: 0.69 s per update with 2 threads vs 0.99 s with 1 (session 2). Use 1 when
+    # another process shares the cores: there 2 threads made the update 2.5× slower (session 1).
+    update_threads: int = 0
     logger: str = "tensorboard"       # "tensorboard" or "wandb"
 
     def validate(self) -> None:
