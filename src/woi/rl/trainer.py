@@ -1,11 +1,12 @@
 """PPO training on rsl_rl, as a loop you can read top to bottom.
 
 rsl_rl provides the algorithm (PPO, its storage, models and distribution); this loop replaces its
-OnPolicyRunner for four things it lacks here: torch on one thread while MuJoCo's pool steps the
+OnPolicyRunner for five things it lacks here: torch on one thread while MuJoCo's pool steps the
 physics and on all cores for the update (woi.utils.threads), checkpoints written atomically with
 the counters and RNG states needed to resume exactly, a tqdm bar with reward / episode length /
-estimator MSE / steps-per-second, and the run directory layout (config.json, git revision,
-TensorBoard events, checkpoints/).
+estimator MSE / steps-per-second, the run directory layout (config.json, git revision,
+TensorBoard events, checkpoints/), and keeping the best checkpoint by a periodic walking evaluation
+(`train.eval_interval`, woi.eval.selection) rather than by reward.
 
 Distributed: run the same command under `torchrun --nproc_per_node=K`; each rank steps its own envs
 (seed + rank), rsl_rl's PPO all-reduces the gradients (gloo on CPU, NCCL on GPU), and rank 0 alone
