@@ -32,6 +32,14 @@ from woi.models.estimator import FrictionEstimator
 CACHED_FEATURES = "detached_features"
 
 
+def _detached(obs: TensorDict, compute) -> torch.Tensor:
+    """The features AuxiliaryPPO cached in `obs`, else `compute()` without gradient (= detached)."""
+    if CACHED_FEATURES in obs.keys():
+        return obs[CACHED_FEATURES]
+    with torch.no_grad():
+        return compute()
+
+
 class WoIActor(MLPModel):
     """Groups: `policy` (B, D) is required; `history` (B, 3, J, L), `mu_pred` (B, 1) and `estimator`
     (B, L_est, D_est) are read when present in the actor's observation set and enabled."""
@@ -80,10 +88,7 @@ class WoIActor(MLPModel):
 
     def detached_features(self, obs: TensorDict) -> torch.Tensor:
         """μ_est, detached: no action-loss gradient reaches the estimator."""
-        if CACHED_FEATURES in obs.keys():
-            return obs[CACHED_FEATURES]
-        with torch.no_grad():
-            return self.estimator(obs["estimator"])
+        return _detached(obs, lambda: self.estimator(obs["estimator"]))
 
     def update_normalization(self, obs: TensorDict) -> None:
         if self.obs_normalization:
@@ -157,10 +162,7 @@ class DWLActor(MLPModel):
 
     def detached_features(self, obs: TensorDict) -> torch.Tensor:
         """The world-model latent, detached: the reconstruction alone trains the encoder."""
-        if CACHED_FEATURES in obs.keys():
-            return obs[CACHED_FEATURES]
-        with torch.no_grad():
-            return self.encode(obs)
+        return _detached(obs, lambda: self.encode(obs))
 
     def update_normalization(self, obs):
         if self.obs_normalization:
