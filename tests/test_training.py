@@ -151,3 +151,43 @@ def test_resume_with_a_fixed_schedule_uses_the_configured_learning_rate(tmp_path
     assert all(g["lr"] == 3e-4 for g in resumed.alg.optimizer.param_groups)
     resumed.learn(1)
     assert resumed.history[-1]["learning_rate"] == 3e-4
+
+
+def test_schedule_replays_its_overrides_stage_by_stage_and_resumes_inside_a_stage(tmp_path, monkeypatch):
+    from woi.cli import main
+    from woi.rl import schedule
+
+    stages = (schedule.Stage(2), schedule.Stage(3, ("env.rewards.scales.termination=-100",)),
+              schedule.Stage(5, ("train.ppo.entropy_coef=0.002",)))
+    monkeypatch.setitem(schedule.SCHEDULES, "tiny", stages)
+    run = tmp_path / "run"
+    common = ["train", "--num-envs", "8", "--steps-per-env", "4", "--save-interval", "1",
+              "--run-dir", str(run), "--method", "wo_vlm", "--schedule", "tiny"]
+    assert main(common + ["--time-limit", "0.0001"]) == 0      # stops after one iteration, inside stage 1
+    first = load_checkpoint(run / "checkpoints" / "latest.pt")
+    assert first["iteration"] == 1
+    assert first["experiment"]["env"]["rewards"]["scales"]["termination"] == 0
+    assert main(common + ["--resume"]) == 0
+    ckpts = {i: load_checkpoint(run / "checkpoints" / f"model_{i:05d}.pt") for i in (2, 3, 5)}
+    scales = {i: c["experiment"]["env"]["rewards"]["scales"]["termination"] for i, c in ckpts.items()}
+    entropy = {i: c["experiment"]["train"]["ppo"]["entropy_coef"] for i, c in ckpts.items()}
+    assert scales == {2: 0, 3: -100, 5: -100}                   # overrides accumulate
+    assert entropy[2] == entropy[3] != 0.002 and entropy[5] == 0.002
+    assert ckpts[5]["method"] == "wo_vlm" and ckpts[5]["env_steps"] == 5 * 8 * 4
+    assert main(common + ["--resume"]) == 0                      # complete: nothing more to train
+    assert load_checkpoint(run / "checkpoints" / "latest.pt")["iteration"] == 5
+
+
+def test_shipped_schedule_ends_at_the_shipped_iteration():
+    from woi.rl.schedule import SHIPPED_WOI_CPU, overrides_at
+    shipped = load_checkpoint("src/woi/checkpoints/cpu_woi.pt")
+    assert SHIPPED_WOI_CPU[-1].until == shipped["iteration"]
+    _, final = overrides_at(SHIPPED_WOI_CPU, shipped["iteration"] - 1)
+    got = shipped["experiment"]
+    last = dict(item.split("=") for item in final)     # a later stage's setting wins
+    for path, value in last.items():     # every override of the schedule is what the shipped checkpoint holds
+        node = got
+        for part in path.split("."):
+            node = node[part]
+        assert str(node) == value or node == float(value), (path, node, value)
+    assert overrides_at(SHIPPED_WOI_CPU, shipped["iteration"]) is None

@@ -40,16 +40,10 @@ def apply_overrides(exp, assignments: list[str]) -> None:
         setattr(obj, last, tuple(value) if isinstance(current, tuple) and isinstance(value, list) else value)
 
 
-def _train(args: argparse.Namespace) -> int:
-    from woi.rl.trainer import Trainer  # noqa: PLC0415 — keeps `woi --help` fast
-
-    run_dir = Path(args.run_dir or f"runs/{args.preset}_{args.method}_s{args.seed}")
-    latest = run_dir / "checkpoints" / "latest.pt"
-    if args.resume and not latest.exists():
-        raise SystemExit(f"--resume: no checkpoint at {latest}")
-    if not args.resume and latest.exists():
-        raise SystemExit(f"{run_dir} already holds a run; pass --resume to continue it or choose --run-dir")
-    if args.resume:   # the run's own config, not today's defaults
+def _experiment(args: argparse.Namespace, resume: bool, latest: Path, overrides: list[str]):
+    """The run's config: its checkpoint's when resuming (not today's defaults), else the preset's;
+    then the command line's settings and `--set` overrides on top."""
+    if resume:
         from woi.rl.checkpoint import load_checkpoint  # noqa: PLC0415
         from woi.rl.policy import experiment_from_checkpoint  # noqa: PLC0415
         exp = experiment_from_checkpoint(load_checkpoint(latest, args.preset, args.method))
@@ -67,15 +61,69 @@ def _train(args: argparse.Namespace) -> int:
     if args.update_threads is not None:
         exp.train.update_threads = args.update_threads
     exp.train.logger = args.logger
-    apply_overrides(exp, args.set or [])
+    apply_overrides(exp, overrides)
+    return exp
+
+
+def _train(args: argparse.Namespace) -> int:
+    from woi.rl.trainer import Trainer  # noqa: PLC0415 — keeps `woi --help` fast
+
+    run_dir = Path(args.run_dir or f"runs/{args.preset}_{args.method}_s{args.seed}")
+    latest = run_dir / "checkpoints" / "latest.pt"
+    if args.resume and not latest.exists():
+        raise SystemExit(f"--resume: no checkpoint at {latest}")
+    if not args.resume and latest.exists():
+        raise SystemExit(f"{run_dir} already holds a run; pass --resume to continue it or choose --run-dir")
+    if args.schedule:
+        return _train_schedule(args, run_dir, latest)
+    exp = _experiment(args, args.resume, latest, args.set or [])
     trainer = Trainer(exp, run_dir, resume=args.resume, backend=args.backend)
     print(f"run dir: {run_dir}  (iteration {trainer.iteration}, {trainer.env_steps} env steps so far)")
     trainer.learn(args.iterations, time_limit_s=args.time_limit * 60 if args.time_limit else None)
     trainer.close()
+    _print_done(trainer)
+    return 0
+
+
+def _train_schedule(args: argparse.Namespace, run_dir: Path, latest: Path) -> int:
+    """Replay a schedule (woi.rl.schedule) stage by stage; resuming picks up inside the current stage.
+    `--iterations` is ignored: the schedule says where to stop. `--time-limit` bounds the whole call."""
+    import time  # noqa: PLC0415
+
+    from woi.rl.schedule import get_schedule, overrides_at  # noqa: PLC0415
+    from woi.rl.trainer import Trainer  # noqa: PLC0415
+
+    schedule = get_schedule(args.schedule)
+    deadline = time.time() + args.time_limit * 60 if args.time_limit else None
+    resume = args.resume
+    while True:
+        iteration = _checkpoint_iteration(latest) if resume else 0
+        stage = overrides_at(schedule, iteration)
+        if stage is None:
+            print(f"schedule {args.schedule} complete at iteration {iteration}")
+            return 0
+        until, overrides = stage
+        exp = _experiment(args, resume, latest, overrides + list(args.set or []))
+        trainer = Trainer(exp, run_dir, resume=resume, backend=args.backend)
+        print(f"schedule {args.schedule}: iterations {trainer.iteration} -> {until} with {overrides or 'the preset'}")
+        left_s = None if deadline is None else deadline - time.time()
+        trainer.learn(until - trainer.iteration, time_limit_s=left_s)
+        trainer.close()
+        _print_done(trainer)
+        if trainer.iteration < until:   # the time limit or an interrupt: the checkpoint holds the place
+            return 0
+        resume = True
+
+
+def _checkpoint_iteration(path: Path) -> int:
+    from woi.rl.checkpoint import load_checkpoint  # noqa: PLC0415
+    return int(load_checkpoint(path)["iteration"])
+
+
+def _print_done(trainer) -> None:
     last = trainer.history[-1] if trainer.history else {}
     print(f"done: iteration {trainer.iteration}, {trainer.env_steps} env steps, "
           f"{trainer.wall_seconds / 3600:.2f} h, mean reward {last.get('mean_reward', float('nan')):.3f}")
-    return 0
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -104,6 +152,9 @@ def register(sub) -> None:
                    help="override config fields, e.g. env.rewards.tracking_sigma=0.5 (kept in the run's checkpoints)")
     p.add_argument("--update-threads", type=int, default=None,
                    help="torch threads for the PPO update (default 0: all cores; 1 when another process shares the cores)")
+    p.add_argument("--schedule", default=None,
+                   help="replay a schedule of overrides by iteration (woi.rl.schedule), e.g. shipped_woi_cpu: "
+                        "the shipped WoI policy's, for budget- and recipe-matched baselines and ablations")
     p.add_argument("--backend", choices=("mujoco_cpu", "mujoco_warp"), default="mujoco_cpu",
                    help="physics: native MuJoCo on CPU threads, or MuJoCo Warp (on the GPU when there is one)")
     p.set_defaults(func=_train)

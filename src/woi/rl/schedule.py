@@ -1,0 +1,53 @@
+"""Training schedules: a run's config overrides as a function of the iteration.
+
+The shipped WoI policy was not trained with one fixed config: it was resumed across sessions with
+`--set` overrides added along the way (TRAINING.md). A baseline or an ablation compared with it in
+the paper's tables should get the same budget *and* the same schedule, so the schedule is data here
+and `woi train --schedule NAME` replays it for any method, stage by stage, resumable at any point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Stage:
+    """Train up to iteration `until` with these `--set` overrides (on top of all earlier stages')."""
+
+    until: int
+    overrides: tuple[str, ...] = ()
+    note: str = ""
+
+
+# The lineage of src/woi/checkpoints/cpu_woi.pt (TRAINING.md, sessions 1 and 2), iteration for
+# iteration: 4700 iterations × 256 envs × 24 steps = 28.9M env steps.
+SHIPPED_WOI_CPU: tuple[Stage, ...] = (
+    Stage(1050, (), "preset defaults: learns to stand"),
+    Stage(1825, ("env.rewards.tracking_sigma=0.5", "env.rewards.scales.tracking_lin_vel=1.5",
+                 "env.friction.curriculum_steps=120000"), "wider, stronger velocity tracking; slower curriculum"),
+    Stage(2400, ("env.friction.curriculum_steps=74000",), "the friction range reaches 0.1 sooner"),
+    Stage(3900, ("env.friction.curriculum_steps=57600", "env.friction.distribution=log_uniform",
+                 "env.rewards.scales.feet_slip=-0.3"), "full range, log-uniform μ, 3x slip penalty"),
+    Stage(4050, ("env.rewards.scales.termination=-100", "train.eval_interval=150"), "fall penalty"),
+    Stage(4700, ("train.ppo.entropy_coef=0.002", "train.eval_interval=100"), "less action noise"),
+)
+
+SCHEDULES: dict[str, tuple[Stage, ...]] = {"shipped_woi_cpu": SHIPPED_WOI_CPU}
+
+
+def get_schedule(name: str) -> tuple[Stage, ...]:
+    if name not in SCHEDULES:
+        raise ValueError(f"unknown schedule {name!r}; choose one of {sorted(SCHEDULES)}")
+    return SCHEDULES[name]
+
+
+def overrides_at(schedule: tuple[Stage, ...], iteration: int) -> tuple[int, list[str]] | None:
+    """(end of the stage that holds `iteration`, every override in force there), or None past the end.
+    Overrides accumulate: a stage keeps the earlier stages' settings unless it sets them again."""
+    in_force: list[str] = []
+    for stage in schedule:
+        in_force.extend(stage.overrides)
+        if iteration < stage.until:
+            return stage.until, in_force
+    return None
