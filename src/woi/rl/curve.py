@@ -9,7 +9,7 @@ PANELS = (
     ("mean_reward", "mean episode reward"),
     ("mean_episode_length", "mean episode length (steps)"),
     ("Episode/distance_x", "distance along +x per episode (m)"),
-    ("loss/estimator_mse", "estimator MSE"),
+    (("loss/estimator_mse", "loss/reconstruction_mse"), "auxiliary loss (estimator / world-model MSE)"),
     ("Curriculum/mu_low", "lowest μ in the draw"),
     ("steps_per_s", "env steps / s"),
 )
@@ -21,7 +21,9 @@ def plot_curve(history: list[dict], path: str | Path, title: str = "") -> Path:
     fig = Figure(figsize=(12, 6.5), constrained_layout=True)
     axes = fig.subplots(2, 3).flatten()
     steps = [r["env_steps"] / 1e6 for r in history]
-    for ax, (key, label) in zip(axes, PANELS):
+    for ax, (keys, label) in zip(axes, PANELS):
+        keys = (keys,) if isinstance(keys, str) else keys   # the first key a method logs
+        key = next((k for k in keys if history and k in history[-1]), keys[0])
         pts = [(s, r[key]) for s, r in zip(steps, history) if key in r]
         if pts:
             xs, ys = zip(*pts)
