@@ -263,3 +263,18 @@ def test_budget_note_names_each_methods_training(tmp_path):
     note = budget_note(a, b)
     assert note == "Training budgets — woi: 37.1M env steps, iteration 6040; leggedgym: budget unknown."
     assert budget_note() == ""
+
+
+def test_speed_bands_round_trip_and_plot_like_the_arrays(tmp_path):
+    from woi.eval.plots import load_speed_bands, save_speed_bands, speed_bands
+    rng = np.random.default_rng(1)
+    speed = rng.uniform(0, 0.3, (12, 50))
+    speed[:, 7] = np.nan                                        # a step with no foot in contact
+    saved = save_speed_bands(tmp_path / "foot_speed_woi.npz", {"mu=0.1": speed_bands(speed), "1.0->0.1": speed_bands(speed[:5])})
+    loaded = load_speed_bands(saved)
+    assert set(loaded) == {"mu=0.1", "1.0->0.1"} and loaded["1.0->0.1"].episodes == 5
+    mean, low, high = band_stats(speed, (10, 90))
+    np.testing.assert_allclose(loaded["mu=0.1"].mean, mean, rtol=1e-6, equal_nan=True)
+    np.testing.assert_allclose(loaded["mu=0.1"].high, high, rtol=1e-6, equal_nan=True)
+    assert np.isnan(loaded["mu=0.1"].low[7])
+    _png_ok(plot_contact_foot_speed({"mu=0.1": {"woi": loaded["mu=0.1"], "dwl": speed * 2}}, tmp_path / "mixed.png"))

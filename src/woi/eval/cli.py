@@ -22,7 +22,7 @@ def _eval(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(cfg.describe())
-    speeds, traces = {}, {}
+    traces = {}
     for policy, path in zip(policies, args.checkpoints):
         method = policy.exp.method
         key = canonical_method(method) or method
@@ -32,8 +32,8 @@ def _eval(args: argparse.Namespace) -> int:
                 "env_steps": policy.checkpoint.get("env_steps"), "iteration": policy.checkpoint.get("iteration"),
                 "eval": cfg.to_dict()}
         tables.save_results(out / f"results_{key}.json", results, meta)
-        for name, run in runs.items():
-            speeds.setdefault(name, {})[key] = run.foot_speed
+        plots.save_speed_bands(out / f"foot_speed_{key}.npz",
+                               {name: plots.speed_bands(run.foot_speed) for name, run in runs.items()})
         traces[key] = runs
         for name, r in results[key].items():
             print(f"{key:>14} {name:>10}: surv {r.E_surv:5.1f}  succ {r.E_succ:5.1f}  stuck {r.E_stuck:5.1f}  "
@@ -46,6 +46,10 @@ def _eval(args: argparse.Namespace) -> int:
         paths.update({f"table3_{k}": v for k, v in
                       tables.write_table3(out, all_results, cfg.thresholds, note=note).items()})
     plots.plot_outcome_bars(all_results, out / "outcomes.png")
+    speeds: dict[str, dict] = {}       # every method evaluated into `out` so far, as results_*.json are
+    for f in sorted(out.glob("foot_speed_*.npz")):
+        for name, bands in plots.load_speed_bands(f).items():
+            speeds.setdefault(name, {})[f.stem.removeprefix("foot_speed_")] = bands
     plots.plot_contact_foot_speed(speeds, out / "contact_foot_speed.png", v_slip=cfg.thresholds.slip_speed_mps)
     for key, runs in traces.items():
         name = next((n for n in runs if "->" in n), next(iter(runs)))

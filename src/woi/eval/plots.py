@@ -16,6 +16,7 @@ switch), which renders through Agg whatever backend the process has selected.
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -59,6 +60,39 @@ def band_stats(speed: np.ndarray, band: tuple[float, float]) -> tuple[np.ndarray
     return mean, low, high
 
 
+@dataclass(frozen=True)
+class SpeedBands:
+    """Per-step (mean, low, high) of the contact-foot speed over `episodes` episodes: what Figs. 3/5
+    plot, small enough to keep beside a results file so a later `woi eval` can redraw the figure."""
+
+    mean: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    episodes: int
+
+
+def speed_bands(speed: np.ndarray, band: tuple[float, float] = (10.0, 90.0)) -> SpeedBands:
+    return SpeedBands(*band_stats(speed, band), episodes=int(np.asarray(speed).shape[0]))
+
+
+def save_speed_bands(path: str | Path, bands: Mapping[str, SpeedBands]) -> Path:
+    """`bands[scenario]` → one .npz (float32)."""
+    arrays = {}
+    for scenario, b in bands.items():
+        for field in ("mean", "low", "high"):
+            arrays[f"{scenario}|{field}"] = np.asarray(getattr(b, field), dtype=np.float32)
+        arrays[f"{scenario}|episodes"] = np.array(b.episodes)
+    np.savez_compressed(path, **arrays)
+    return Path(path)
+
+
+def load_speed_bands(path: str | Path) -> dict[str, SpeedBands]:
+    with np.load(path) as z:
+        scenarios = dict.fromkeys(k.rsplit("|", 1)[0] for k in z.files)
+        return {sc: SpeedBands(z[f"{sc}|mean"], z[f"{sc}|low"], z[f"{sc}|high"], int(z[f"{sc}|episodes"]))
+                for sc in scenarios}
+
+
 def plot_contact_foot_speed(
     series: Mapping[str, Mapping[str, np.ndarray]] | Mapping[str, np.ndarray],
     path: str | Path,
@@ -67,11 +101,12 @@ def plot_contact_foot_speed(
     title: str = "Tangential velocity of the contact foot",
 ) -> Path:
     """``series[scenario][method]`` (or ``series[method]`` for one panel) → one panel per scenario,
-    x = step, y = tangential contact-foot speed (m/s): mean line and ``band`` percentile band."""
+    x = step, y = tangential contact-foot speed (m/s): mean line and ``band`` percentile band.
+    A value is an (episodes, steps) array or precomputed ``SpeedBands``."""
     first = next(iter(series.values()), None)
     if first is None:
         raise ValueError("plot_contact_foot_speed: no data")
-    if isinstance(first, np.ndarray):
+    if isinstance(first, (np.ndarray, SpeedBands)):
         series = {"": series}  # one unnamed panel
     methods: list[str] = []
     for per_method in series.values():
@@ -83,9 +118,10 @@ def plot_contact_foot_speed(
     axes = fig.subplots(rows, cols, squeeze=False, sharey=True)
     for ax, (scenario, per_method) in zip(axes.flat, series.items()):
         for method, speed in per_method.items():
-            mean, low, high = band_stats(speed, band)
+            b = speed if isinstance(speed, SpeedBands) else speed_bands(speed, band)
+            mean, low, high = b.mean, b.low, b.high
             steps = np.arange(1, mean.shape[0] + 1)
-            label = f"{method_label(method)} (n={np.asarray(speed).shape[0]})"
+            label = f"{method_label(method)} (n={b.episodes})"
             ax.fill_between(steps, low, high, color=color[method], alpha=0.18, linewidth=0)
             ax.plot(steps, mean, color=color[method], linewidth=1.2, label=label)
         if v_slip is not None:
