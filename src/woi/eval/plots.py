@@ -16,8 +16,8 @@ switch), which renders through Agg whatever backend the process has selected.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np

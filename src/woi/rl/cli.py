@@ -40,13 +40,17 @@ def apply_overrides(exp, assignments: list[str]) -> None:
         setattr(obj, last, tuple(value) if isinstance(current, tuple) and isinstance(value, list) else value)
 
 
-def _experiment(args: argparse.Namespace, resume: bool, latest: Path, overrides: list[str]):
-    """The run's config: its checkpoint's when resuming (not today's defaults), else the preset's;
+def _load_latest(args: argparse.Namespace, latest: Path) -> dict:
+    from woi.rl.checkpoint import load_checkpoint  # noqa: PLC0415
+    return load_checkpoint(latest, args.preset, args.method)
+
+
+def _experiment(args: argparse.Namespace, checkpoint: dict | None, overrides: list[str]):
+    """The run's config: its `checkpoint`'s when resuming (not today's defaults), else the preset's;
     then the command line's settings and `--set` overrides on top."""
-    if resume:
-        from woi.rl.checkpoint import load_checkpoint  # noqa: PLC0415
+    if checkpoint is not None:
         from woi.rl.policy import experiment_from_checkpoint  # noqa: PLC0415
-        exp = experiment_from_checkpoint(load_checkpoint(latest, args.preset, args.method))
+        exp = experiment_from_checkpoint(checkpoint)
     else:
         exp = experiment(args.preset, args.method)
         exp.train.seed = args.seed
@@ -76,7 +80,7 @@ def _train(args: argparse.Namespace) -> int:
         raise SystemExit(f"{run_dir} already holds a run; pass --resume to continue it or choose --run-dir")
     if args.schedule:
         return _train_schedule(args, run_dir, latest)
-    exp = _experiment(args, args.resume, latest, args.set or [])
+    exp = _experiment(args, _load_latest(args, latest) if args.resume else None, args.set or [])
     trainer = Trainer(exp, run_dir, resume=args.resume, backend=args.backend)
     print(f"run dir: {run_dir}  (iteration {trainer.iteration}, {trainer.env_steps} env steps so far)")
     trainer.learn(args.iterations, time_limit_s=args.time_limit * 60 if args.time_limit else None)
@@ -97,13 +101,14 @@ def _train_schedule(args: argparse.Namespace, run_dir: Path, latest: Path) -> in
     deadline = time.time() + args.time_limit * 60 if args.time_limit else None
     resume = args.resume
     while True:
-        iteration = _checkpoint_iteration(latest) if resume else 0
+        checkpoint = _load_latest(args, latest) if resume else None
+        iteration = checkpoint["iteration"] if checkpoint is not None else 0
         stage = overrides_at(schedule, iteration)
         if stage is None:
             print(f"schedule {args.schedule} complete at iteration {iteration}")
             return 0
         until, overrides = stage
-        exp = _experiment(args, resume, latest, overrides + list(args.set or []))
+        exp = _experiment(args, checkpoint, overrides + list(args.set or []))
         trainer = Trainer(exp, run_dir, resume=resume, backend=args.backend)
         print(f"schedule {args.schedule}: iterations {trainer.iteration} -> {until} with {overrides or 'the preset'}")
         left_s = None if deadline is None else deadline - time.time()
@@ -113,11 +118,6 @@ def _train_schedule(args: argparse.Namespace, run_dir: Path, latest: Path) -> in
         if trainer.iteration < until:   # the time limit or an interrupt: the checkpoint holds the place
             return 0
         resume = True
-
-
-def _checkpoint_iteration(path: Path) -> int:
-    from woi.rl.checkpoint import load_checkpoint  # noqa: PLC0415
-    return int(load_checkpoint(path)["iteration"])
 
 
 def _print_done(trainer) -> None:
