@@ -138,7 +138,7 @@ def _sdk_available() -> bool:
 def test_deploy_real_drives_the_loopback_fake_robot(ckpt):
     """run_real against the fake G1 of test_deploy_bridge over loopback DDS: arm, start sequence,
     a short policy run, damping at the end — through the real message layer."""
-    from test_deploy_bridge import FakeRobot, is_damping
+    from test_deploy_bridge import FakeRobot, is_damping, poll_until
 
     from woi.deploy.real import RealConfig, robot_config_for, run_real
     from woi.deploy.safety import SafetyConfig
@@ -164,7 +164,9 @@ def test_deploy_real_drives_the_loopback_fake_robot(ckpt):
 
     try:
         report = run_real(spec, policy, cfg, log=lambda *_: None, before_close=quiet_stream)
-        rep = fake.report()
+        # The bridge's closing damping commands cross DDS to another process: wait for them to land.
+        rep = poll_until(lambda: (lambda r: r if is_damping(r["last"]) else None)(fake.report()), 3.0, period=0.05)
+        rep = rep or fake.report()
     finally:
         fake.close()
     assert report.safety_mode == "active", (report.safety_reason, report.safety_trips)
@@ -180,4 +182,4 @@ def test_deploy_real_drives_the_loopback_fake_robot(ckpt):
     np.testing.assert_allclose(q[others], robot.default_q[others], atol=1e-6)   # arms/waist held
     assert np.abs(q[index] - spec.default_joint_pos).max() > 1e-3                 # the policy moved the legs
     assert np.all(q >= robot.q_min) and np.all(q <= robot.q_max)
-    assert is_damping(rep["last"])                       # closing the bridge left the robot damping
+    assert is_damping(rep["last"]), rep["last"]          # closing the bridge left the robot damping

@@ -223,6 +223,8 @@ class BridgeConfig:
     loop_timeout: float | None = 0.1    # s without send() → the watchdog thread damps (None: off)
     watchdog_period: float = 0.01       # s between the watchdog thread's checks
     damping_kd: float = 8.0             # kd of the watchdog's damping command (unitree_rl_gym: 8)
+    close_damping_repeats: int = 5      # damping LowCmd_ written by close(): one lost packet must not
+    close_damping_interval: float = 0.002  # leave the robot stiff (s between the repeats)
 
     def __post_init__(self) -> None:
         if not 0 <= self.domain_id <= 232:
@@ -231,6 +233,8 @@ class BridgeConfig:
             raise ValueError(f"BridgeConfig.loop_timeout must be > 0 or None, got {self.loop_timeout}")
         if not self.watchdog_period > 0:
             raise ValueError(f"BridgeConfig.watchdog_period must be > 0, got {self.watchdog_period}")
+        if self.close_damping_repeats < 1:
+            raise ValueError(f"BridgeConfig.close_damping_repeats must be >= 1, got {self.close_damping_repeats}")
 
 
 @dataclass
@@ -306,14 +310,18 @@ class G1Bridge:
         return self
 
     def close(self) -> None:
-        """Stop the watchdog, send one last damping command (if anything was sent: the robot keeps
-        executing the last LowCmd_ it got), close the channels."""
+        """Stop the watchdog, send the damping command a few times (if anything was sent: the robot
+        keeps executing the last LowCmd_ it got), close the channels."""
         self._stop.set()
         if self._watchdog is not None:
             self._watchdog.join(timeout=1.0)
             self._watchdog = None
         if self._pub is not None and self._mode_machine is not None and self.stats.commands > 0:
-            self._write(JointCommand.damping(self.robot.num_joints, self.config.damping_kd))
+            damping = JointCommand.damping(self.robot.num_joints, self.config.damping_kd)
+            for k in range(self.config.close_damping_repeats):
+                if k:
+                    time.sleep(self.config.close_damping_interval)
+                self._write(damping)
         if self._sub is not None:
             self._sub.Close()
             self._sub = None
