@@ -11,3 +11,7 @@ mkdir -p results
 # shellcheck disable=SC2086
 woi eval $CKPTS --episodes "$EPISODES" --scenarios paper --num-envs 100 --out results
 python -m woi.rl.curve src/woi/checkpoints/cpu_woi.pt results/training_curve.png
+for ck in $CKPTS; do   # one training curve per other method: results/training_curve_<method>.png
+  m=$(basename "$ck" .pt); m=${m#cpu_}
+  [ "$m" = woi ] || python -m woi.rl.curve "$ck" "results/training_curve_$m.png"
+done

@@ -189,6 +189,16 @@ def test_import_error_names_the_installer(monkeypatch):
     assert ub.sdk_available() is False
 
 
+def test_bridge_config_names_the_bad_value():
+    from woi.deploy.unitree_bridge import BridgeConfig
+    with pytest.raises(ValueError, match="close_damping_repeats must be >= 1, got 0"):
+        BridgeConfig(close_damping_repeats=0)
+    with pytest.raises(ValueError, match="close_damping_interval must be >= 0 s, got -0.1"):
+        BridgeConfig(close_damping_interval=-0.1)
+    with pytest.raises(ValueError, match="loop_timeout must be > 0 or None, got 0"):
+        BridgeConfig(loop_timeout=0)
+
+
 def test_start_sequence_phases_on_a_fake_clock():
     from woi.deploy.robot_config import RobotState, g1_robot_config
     from woi.deploy.unitree_bridge import StartConfig, StartSequence

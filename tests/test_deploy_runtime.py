@@ -164,9 +164,11 @@ def test_deploy_real_drives_the_loopback_fake_robot(ckpt):
 
     try:
         report = run_real(spec, policy, cfg, log=lambda *_: None, before_close=quiet_stream)
-        # The bridge's closing damping commands cross DDS to another process: wait for them to land.
-        rep = poll_until(lambda: (lambda r: r if is_damping(r["last"]) else None)(fake.report()), 3.0, period=0.05)
-        rep = rep or fake.report()
+        def damped_report():   # the bridge's closing damping commands cross DDS to another process
+            rep = fake.report()
+            return rep if is_damping(rep["last"]) else None
+
+        rep = poll_until(damped_report, 3.0, period=0.05) or fake.report()
     finally:
         fake.close()
     assert report.safety_mode == "active", (report.safety_reason, report.safety_trips)

@@ -278,3 +278,7 @@ def test_speed_bands_round_trip_and_plot_like_the_arrays(tmp_path):
     np.testing.assert_allclose(loaded["mu=0.1"].high, high, rtol=1e-6, equal_nan=True)
     assert np.isnan(loaded["mu=0.1"].low[7])
     _png_ok(plot_contact_foot_speed({"mu=0.1": {"woi": loaded["mu=0.1"], "dwl": speed * 2}}, tmp_path / "mixed.png"))
+    narrow = load_speed_bands(save_speed_bands(tmp_path / "narrow.npz", {"mu=0.1": speed_bands(speed, (25, 75))}))
+    assert narrow["mu=0.1"].band == (25.0, 75.0)
+    with pytest.raises(ValueError, match=r"its band is the \(25.0, 75.0\) percentiles"):   # one title, one band
+        plot_contact_foot_speed({"mu=0.1": {"woi": narrow["mu=0.1"]}}, tmp_path / "bad.png")

@@ -159,7 +159,7 @@ def test_schedule_replays_its_overrides_stage_by_stage_and_resumes_inside_a_stag
 
     stages = (schedule.Stage(2), schedule.Stage(3, ("env.rewards.scales.termination=-100",)),
               schedule.Stage(5, ("train.ppo.entropy_coef=0.002",)))
-    monkeypatch.setitem(schedule.SCHEDULES, "tiny", stages)
+    monkeypatch.setitem(schedule.SCHEDULES, "tiny", schedule.Schedule("cpu", stages))
     run = tmp_path / "run"
     common = ["train", "--num-envs", "8", "--steps-per-env", "4", "--save-interval", "1",
               "--run-dir", str(run), "--method", "wo_vlm", "--schedule", "tiny"]
@@ -176,11 +176,25 @@ def test_schedule_replays_its_overrides_stage_by_stage_and_resumes_inside_a_stag
     assert ckpts[5]["method"] == "wo_vlm" and ckpts[5]["env_steps"] == 5 * 8 * 4
     assert main(common + ["--resume"]) == 0                      # complete: nothing more to train
     assert load_checkpoint(run / "checkpoints" / "latest.pt")["iteration"] == 5
+    plain = [a for a in common if a not in ("--schedule", "tiny")]
+    with pytest.raises(SystemExit, match="follows schedule 'tiny'"):   # would train past the schedule
+        main(plain + ["--resume"])
+    with pytest.raises(SystemExit, match="drop --iterations"):
+        main(common + ["--resume", "--iterations", "3"])
+    with pytest.raises(SystemExit, match="tuned for --preset cpu"):
+        main(common + ["--resume", "--preset", "paper"])
+
+
+def test_schedule_stages_must_end_in_order():
+    from woi.rl.schedule import Schedule, Stage
+    with pytest.raises(ValueError, match=r"increasing iterations >= 1, got \[5, 3\]"):
+        Schedule("cpu", (Stage(5), Stage(3)))
 
 
 def test_shipped_schedule_ends_at_the_shipped_iteration():
+    from woi.rl.checkpoint import SHIPPED_POLICY
     from woi.rl.schedule import SHIPPED_WOI_CPU, overrides_at
-    shipped = load_checkpoint("src/woi/checkpoints/cpu_woi.pt")
+    shipped = load_checkpoint(SHIPPED_POLICY)
     assert SHIPPED_WOI_CPU[-1].until == shipped["iteration"]
     _, final = overrides_at(SHIPPED_WOI_CPU, shipped["iteration"] - 1)
     got = shipped["experiment"]

@@ -235,6 +235,8 @@ class BridgeConfig:
             raise ValueError(f"BridgeConfig.watchdog_period must be > 0, got {self.watchdog_period}")
         if self.close_damping_repeats < 1:
             raise ValueError(f"BridgeConfig.close_damping_repeats must be >= 1, got {self.close_damping_repeats}")
+        if not self.close_damping_interval >= 0:
+            raise ValueError(f"BridgeConfig.close_damping_interval must be >= 0 s, got {self.close_damping_interval}")
 
 
 @dataclass

@@ -46,10 +46,16 @@ def _eval(args: argparse.Namespace) -> int:
         paths.update({f"table3_{k}": v for k, v in
                       tables.write_table3(out, all_results, cfg.thresholds, note=note).items()})
     plots.plot_outcome_bars(all_results, out / "outcomes.png")
-    speeds: dict[str, dict] = {}       # every method evaluated into `out` so far, as results_*.json are
-    for f in sorted(out.glob("foot_speed_*.npz")):
-        for name, bands in plots.load_speed_bands(f).items():
-            speeds.setdefault(name, {})[f.stem.removeprefix("foot_speed_")] = bands
+    speeds: dict[str, dict] = {}       # the methods of the tables: each results_M.json's foot_speed_M.npz
+    for f in result_files:
+        method = f.stem.removeprefix("results_")
+        npz = out / f"foot_speed_{method}.npz"
+        if not npz.exists():
+            print(f"note: {npz} is missing (evaluated before woi wrote it); {method} is left out of "
+                  "the contact-foot-speed plot until it is evaluated again")
+            continue
+        for name, bands in plots.load_speed_bands(npz).items():
+            speeds.setdefault(name, {})[method] = bands
     plots.plot_contact_foot_speed(speeds, out / "contact_foot_speed.png", v_slip=cfg.thresholds.slip_speed_mps)
     for key, runs in traces.items():
         name = next((n for n in runs if "->" in n), next(iter(runs)))

@@ -69,10 +69,12 @@ class SpeedBands:
     low: np.ndarray
     high: np.ndarray
     episodes: int
+    band: tuple[float, float] = (10.0, 90.0)   # the percentiles `low` and `high` are
 
 
 def speed_bands(speed: np.ndarray, band: tuple[float, float] = (10.0, 90.0)) -> SpeedBands:
-    return SpeedBands(*band_stats(speed, band), episodes=int(np.asarray(speed).shape[0]))
+    return SpeedBands(*band_stats(speed, band), episodes=int(np.asarray(speed).shape[0]),
+                      band=(float(band[0]), float(band[1])))
 
 
 def save_speed_bands(path: str | Path, bands: Mapping[str, SpeedBands]) -> Path:
@@ -82,6 +84,7 @@ def save_speed_bands(path: str | Path, bands: Mapping[str, SpeedBands]) -> Path:
         for field in ("mean", "low", "high"):
             arrays[f"{scenario}|{field}"] = np.asarray(getattr(b, field), dtype=np.float32)
         arrays[f"{scenario}|episodes"] = np.array(b.episodes)
+        arrays[f"{scenario}|band"] = np.array(b.band, dtype=np.float32)
     np.savez_compressed(path, **arrays)
     return Path(path)
 
@@ -89,7 +92,8 @@ def save_speed_bands(path: str | Path, bands: Mapping[str, SpeedBands]) -> Path:
 def load_speed_bands(path: str | Path) -> dict[str, SpeedBands]:
     with np.load(path) as z:
         scenarios = dict.fromkeys(k.rsplit("|", 1)[0] for k in z.files)
-        return {sc: SpeedBands(z[f"{sc}|mean"], z[f"{sc}|low"], z[f"{sc}|high"], int(z[f"{sc}|episodes"]))
+        return {sc: SpeedBands(z[f"{sc}|mean"], z[f"{sc}|low"], z[f"{sc}|high"], int(z[f"{sc}|episodes"]),
+                               tuple(map(float, z[f"{sc}|band"])) if f"{sc}|band" in z.files else (10.0, 90.0))
                 for sc in scenarios}
 
 
@@ -102,7 +106,8 @@ def plot_contact_foot_speed(
 ) -> Path:
     """``series[scenario][method]`` (or ``series[method]`` for one panel) → one panel per scenario,
     x = step, y = tangential contact-foot speed (m/s): mean line and ``band`` percentile band.
-    A value is an (episodes, steps) array or precomputed ``SpeedBands``."""
+    A value is an (episodes, steps) array or precomputed ``SpeedBands`` (whose own band must be
+    ``band``: the title states one band for every curve)."""
     first = next(iter(series.values()), None)
     if first is None:
         raise ValueError("plot_contact_foot_speed: no data")
@@ -119,6 +124,9 @@ def plot_contact_foot_speed(
     for ax, (scenario, per_method) in zip(axes.flat, series.items()):
         for method, speed in per_method.items():
             b = speed if isinstance(speed, SpeedBands) else speed_bands(speed, band)
+            if b.band != tuple(band):
+                raise ValueError(f"{method} on {scenario or 'the panel'}: its band is the {b.band} "
+                                 f"percentiles, the plot's is {tuple(band)}")
             mean, low, high = b.mean, b.low, b.high
             steps = np.arange(1, mean.shape[0] + 1)
             label = f"{method_label(method)} (n={b.episodes})"

@@ -8,6 +8,9 @@ from pathlib import Path
 
 from woi.configs.presets import METHODS, PRESETS, experiment
 
+DEFAULT_ITERATIONS = 1500
+SCHEDULE_MARKER = "schedule.json"   # in a run dir: the --schedule it follows, checked on --resume
+
 
 def apply_overrides(exp, assignments: list[str]) -> None:
     """`--set env.rewards.tracking_sigma=0.5 env.rewards.scales.tracking_lin_vel=1.5`: change config
@@ -78,12 +81,19 @@ def _train(args: argparse.Namespace) -> int:
         raise SystemExit(f"--resume: no checkpoint at {latest}")
     if not args.resume and latest.exists():
         raise SystemExit(f"{run_dir} already holds a run; pass --resume to continue it or choose --run-dir")
+    marker = run_dir / SCHEDULE_MARKER
+    followed = json.loads(marker.read_text())["schedule"] if args.resume and marker.exists() else None
+    if followed is not None and followed != args.schedule:
+        # A schedule run resumed without it would train past the schedule's end with its last settings.
+        raise SystemExit(f"{run_dir} follows schedule {followed!r}: resume it with --schedule {followed}")
     if args.schedule:
         return _train_schedule(args, run_dir, latest)
-    exp = _experiment(args, _load_latest(args, latest) if args.resume else None, args.set or [])
-    trainer = Trainer(exp, run_dir, resume=args.resume, backend=args.backend)
+    checkpoint = _load_latest(args, latest) if args.resume else None
+    exp = _experiment(args, checkpoint, args.set or [])
+    trainer = Trainer(exp, run_dir, resume=args.resume, backend=args.backend, checkpoint=checkpoint)
     print(f"run dir: {run_dir}  (iteration {trainer.iteration}, {trainer.env_steps} env steps so far)")
-    trainer.learn(args.iterations, time_limit_s=args.time_limit * 60 if args.time_limit else None)
+    iterations = DEFAULT_ITERATIONS if args.iterations is None else args.iterations
+    trainer.learn(iterations, time_limit_s=args.time_limit * 60 if args.time_limit else None)
     trainer.close()
     _print_done(trainer)
     return 0
@@ -91,31 +101,47 @@ def _train(args: argparse.Namespace) -> int:
 
 def _train_schedule(args: argparse.Namespace, run_dir: Path, latest: Path) -> int:
     """Replay a schedule (woi.rl.schedule) stage by stage; resuming picks up inside the current stage.
-    `--iterations` is ignored: the schedule says where to stop. `--time-limit` bounds the whole call."""
+    The schedule says where to stop; `--time-limit` bounds the whole call, env construction included.
+    `--set` applies on top of every stage of this call (give it again when resuming)."""
     import time  # noqa: PLC0415
 
     from woi.rl.schedule import get_schedule, overrides_at  # noqa: PLC0415
     from woi.rl.trainer import Trainer  # noqa: PLC0415
 
+    if args.iterations is not None:
+        raise SystemExit(f"--iterations {args.iterations} with --schedule {args.schedule}: "
+                         "the schedule says where training stops; drop --iterations")
     schedule = get_schedule(args.schedule)
+    if schedule.preset != args.preset:
+        raise SystemExit(f"schedule {args.schedule} is tuned for --preset {schedule.preset}, "
+                         f"not {args.preset}")
+    if args.num_envs or args.steps_per_env:
+        print("note: --num-envs/--steps-per-env change the env steps per iteration: the schedule's "
+              "stages (iterations) no longer match its budget in env steps")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / SCHEDULE_MARKER).write_text(json.dumps({"schedule": args.schedule}))
     deadline = time.time() + args.time_limit * 60 if args.time_limit else None
     resume = args.resume
     while True:
+        if deadline is not None and time.time() >= deadline:
+            print("time limit reached; resume with the same command and --resume")
+            return 0
         checkpoint = _load_latest(args, latest) if resume else None
         iteration = checkpoint["iteration"] if checkpoint is not None else 0
-        stage = overrides_at(schedule, iteration)
-        if stage is None:
+        found = overrides_at(schedule.stages, iteration)
+        if found is None:
             print(f"schedule {args.schedule} complete at iteration {iteration}")
             return 0
-        until, overrides = stage
+        stage, overrides = found
         exp = _experiment(args, checkpoint, overrides + list(args.set or []))
-        trainer = Trainer(exp, run_dir, resume=resume, backend=args.backend)
-        print(f"schedule {args.schedule}: iterations {trainer.iteration} -> {until} with {overrides or 'the preset'}")
-        left_s = None if deadline is None else deadline - time.time()
-        trainer.learn(until - trainer.iteration, time_limit_s=left_s)
+        trainer = Trainer(exp, run_dir, resume=resume, backend=args.backend, checkpoint=checkpoint)
+        print(f"schedule {args.schedule}: iterations {trainer.iteration} -> {stage.until}: "
+              f"{stage.note or 'next stage'} ({' '.join(stage.overrides) or 'no new overrides'})")
+        left_s = None if deadline is None else max(deadline - time.time(), 0.0)
+        trainer.learn(stage.until - trainer.iteration, time_limit_s=left_s)
         trainer.close()
         _print_done(trainer)
-        if trainer.iteration < until:   # the time limit or an interrupt: the checkpoint holds the place
+        if trainer.iteration < stage.until or trainer.interrupted:   # the checkpoint holds the place
             return 0
         resume = True
 
@@ -138,7 +164,8 @@ def register(sub) -> None:
     p = sub.add_parser("train", help="PPO training of a friction-aware G1 policy (or a baseline / ablation)")
     p.add_argument("--preset", choices=PRESETS, default="cpu")
     p.add_argument("--method", choices=METHODS, default="woi")
-    p.add_argument("--iterations", type=int, default=1500)
+    p.add_argument("--iterations", type=int, default=None,
+                   help=f"PPO iterations to run (default {DEFAULT_ITERATIONS}; not with --schedule)")
     p.add_argument("--time-limit", type=float, default=None, help="stop after this many minutes")
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--steps-per-env", type=int, default=None)
@@ -154,7 +181,8 @@ def register(sub) -> None:
                    help="torch threads for the PPO update (default 0: all cores; 1 when another process shares the cores)")
     p.add_argument("--schedule", default=None,
                    help="replay a schedule of overrides by iteration (woi.rl.schedule), e.g. shipped_woi_cpu: "
-                        "the shipped WoI policy's, for budget- and recipe-matched baselines and ablations")
+                        "the shipped WoI policy's, for budget- and recipe-matched baselines and ablations; "
+                        "--set applies on top of every stage of the call")
     p.add_argument("--backend", choices=("mujoco_cpu", "mujoco_warp"), default="mujoco_cpu",
                    help="physics: native MuJoCo on CPU threads, or MuJoCo Warp (on the GPU when there is one)")
     p.set_defaults(func=_train)

@@ -5,11 +5,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+# The auxiliary losses the actors report (woi.models.actor): the estimator's, or DWL's world model's,
+# with the progress bar's short name.
+AUX_LOSSES = {"estimator_mse": "est", "reconstruction_mse": "rec"}
+
 PANELS = (
     ("mean_reward", "mean episode reward"),
     ("mean_episode_length", "mean episode length (steps)"),
     ("Episode/distance_x", "distance along +x per episode (m)"),
-    (("loss/estimator_mse", "loss/reconstruction_mse"), "auxiliary loss (estimator / world-model MSE)"),
+    (tuple(f"loss/{k}" for k in AUX_LOSSES), "auxiliary loss (estimator / world-model MSE)"),
     ("Curriculum/mu_low", "lowest μ in the draw"),
     ("steps_per_s", "env steps / s"),
 )

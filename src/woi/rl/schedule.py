@@ -9,6 +9,7 @@ and `woi train --schedule NAME` replays it for any method, stage by stage, resum
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 
 
 @dataclass(frozen=True)
@@ -33,21 +34,34 @@ SHIPPED_WOI_CPU: tuple[Stage, ...] = (
     Stage(4700, ("train.ppo.entropy_coef=0.002", "train.eval_interval=100"), "less action noise"),
 )
 
-SCHEDULES: dict[str, tuple[Stage, ...]] = {"shipped_woi_cpu": SHIPPED_WOI_CPU}
+@dataclass(frozen=True)
+class Schedule:
+    """Stages for one preset: the overrides are tuned to its envs, steps per env and timestep."""
+
+    preset: str
+    stages: tuple[Stage, ...]
+
+    def __post_init__(self) -> None:
+        ends = [s.until for s in self.stages]
+        if not ends or ends[0] < 1 or any(b <= a for a, b in pairwise(ends)):
+            raise ValueError(f"schedule stages must end at increasing iterations >= 1, got {ends}")
 
 
-def get_schedule(name: str) -> tuple[Stage, ...]:
+SCHEDULES: dict[str, Schedule] = {"shipped_woi_cpu": Schedule("cpu", SHIPPED_WOI_CPU)}
+
+
+def get_schedule(name: str) -> Schedule:
     if name not in SCHEDULES:
         raise ValueError(f"unknown schedule {name!r}; choose one of {sorted(SCHEDULES)}")
     return SCHEDULES[name]
 
 
-def overrides_at(schedule: tuple[Stage, ...], iteration: int) -> tuple[int, list[str]] | None:
-    """(end of the stage that holds `iteration`, every override in force there), or None past the end.
+def overrides_at(stages: tuple[Stage, ...], iteration: int) -> tuple[Stage, list[str]] | None:
+    """(the stage that holds `iteration`, every override in force there), or None past the end.
     Overrides accumulate: a stage keeps the earlier stages' settings unless it sets them again."""
     in_force: list[str] = []
-    for stage in schedule:
+    for stage in stages:
         in_force.extend(stage.overrides)
         if iteration < stage.until:
-            return stage.until, in_force
+            return stage, in_force
     return None

@@ -32,7 +32,7 @@ from tqdm import tqdm
 from woi.configs.presets import Experiment
 from woi.envs.locomotion import LocomotionEnv
 from woi.rl.checkpoint import CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
-from woi.rl.curve import plot_curve
+from woi.rl.curve import AUX_LOSSES, plot_curve
 from woi.rl.ppo import AuxiliaryPPO
 from woi.utils.threads import all_cores, torch_threads
 
@@ -96,7 +96,9 @@ def params_checksum(module: torch.nn.Module) -> float:
 
 class Trainer:
     def __init__(self, exp: Experiment, run_dir: str | os.PathLike, resume: bool = False, quiet: bool = False,
-                 device: str = "cpu", backend: str = "mujoco_cpu"):
+                 device: str = "cpu", backend: str = "mujoco_cpu", checkpoint: dict | None = None):
+        """`resume` continues from run_dir's latest.pt; pass its already-loaded `checkpoint` to skip
+        reading it a second time."""
         exp.train.validate()
         self.exp = exp
         self.run_dir = Path(run_dir)
@@ -120,8 +122,9 @@ class Trainer:
         self.wall_seconds = 0.0
         self.history: list[dict] = []     # one row per iteration: the training curve
         self.best_score = -math.inf       # of the periodic walking evaluation (train.eval_interval)
+        self.interrupted = False          # the last learn() ended on Ctrl-C / SIGTERM
         if resume:
-            self._resume()
+            self._resume(checkpoint)
         elif self.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             self.ckpt_dir.mkdir(exist_ok=True)
@@ -160,9 +163,10 @@ class Trainer:
         (self.run_dir / "curve.json").write_text(json.dumps(self.history))
         return path
 
-    def _resume(self) -> None:
-        state = load_checkpoint(self.ckpt_dir / "latest.pt", expect_preset=self.exp.preset,
-                                expect_method=self.exp.method)
+    def _resume(self, state: dict | None = None) -> None:
+        if state is None:
+            state = load_checkpoint(self.ckpt_dir / "latest.pt", expect_preset=self.exp.preset,
+                                    expect_method=self.exp.method)
         self.alg.load(state["alg"], None, strict=True)
         if self.exp.train.ppo.schedule != "adaptive":
             # rsl_rl restores the saved rate with the optimiser; a fixed schedule means the configured
@@ -213,6 +217,7 @@ class Trainer:
         save_interval and at the end."""
         from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415 — slow import
         tc, env, alg = self.exp.train, self.env, self.alg
+        self.interrupted = False
         if self.writer is None and self.is_main:
             if tc.logger == "wandb":
                 import wandb  # noqa: PLC0415 — optional
@@ -281,9 +286,9 @@ class Trainer:
                 for k, v in row.items():
                     if k != "iteration" and self.writer is not None:
                         self.writer.add_scalar(k if "/" in k else f"Train/{k}", v, self.iteration)
+                aux = {short: f"{losses[k]:.4f}" for k, short in AUX_LOSSES.items() if k in losses}
                 bar.set_postfix(rew=f"{row['mean_reward']:.2f}", len=f"{row['mean_episode_length']:.0f}",
-                                est=f"{losses.get('estimator_mse', float('nan')):.4f}",
-                                sps=f"{row['steps_per_s']:.0f}")
+                                **(aux or {"est": "nan"}), sps=f"{row['steps_per_s']:.0f}")
                 if self.iteration % tc.save_interval == 0:
                     self.save()
                 if tc.eval_interval and self.iteration % tc.eval_interval == 0 and self.is_main:
@@ -296,6 +301,7 @@ class Trainer:
                 if stop:
                     break
         except KeyboardInterrupt:   # Ctrl-C / SIGTERM: keep what the finished iterations learned
+            self.interrupted = True
             tqdm.write(f"interrupted at iteration {self.iteration}: saving a checkpoint")
         finally:
             if previous_sigterm is not None:
@@ -316,8 +322,14 @@ class Trainer:
         return self.history
 
     def close(self) -> None:
-        """Close the env and leave the process group (a clean exit under torchrun)."""
+        """Close the env and the loggers, and leave the process group (a clean exit under torchrun)."""
         self.env.close()
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+            if self.exp.train.logger == "wandb":
+                import wandb  # noqa: PLC0415 — optional
+                wandb.finish()
         if self.multi_gpu and dist.is_initialized():
             dist.barrier()
             dist.destroy_process_group()
