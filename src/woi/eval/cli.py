@@ -12,6 +12,11 @@ from woi.eval.paper_numbers import canonical_method
 from woi.rl.checkpoint import SHIPPED_POLICY
 
 
+def _speed_bands_path(out: Path, method: str) -> Path:
+    """Where `woi eval` keeps a method's contact-foot-speed bands, beside its results_<method>.json."""
+    return out / f"foot_speed_{method}.npz"
+
+
 def _eval(args: argparse.Namespace) -> int:
     cfg = EvalConfig.from_args(args)          # bad scenarios / μ fail here, before any simulation
     from woi.rl.policy import load_policy     # noqa: PLC0415 — heavy imports after argument checks
@@ -32,7 +37,7 @@ def _eval(args: argparse.Namespace) -> int:
                 "env_steps": policy.checkpoint.get("env_steps"), "iteration": policy.checkpoint.get("iteration"),
                 "eval": cfg.to_dict()}
         tables.save_results(out / f"results_{key}.json", results, meta)
-        plots.save_speed_bands(out / f"foot_speed_{key}.npz",
+        plots.save_speed_bands(_speed_bands_path(out, key),
                                {name: plots.speed_bands(run.foot_speed) for name, run in runs.items()})
         traces[key] = runs
         for name, r in results[key].items():
@@ -49,7 +54,7 @@ def _eval(args: argparse.Namespace) -> int:
     speeds: dict[str, dict] = {}       # the methods of the tables: each results_M.json's foot_speed_M.npz
     for f in result_files:
         method = f.stem.removeprefix("results_")
-        npz = out / f"foot_speed_{method}.npz"
+        npz = _speed_bands_path(out, method)
         if not npz.exists():
             print(f"note: {npz} is missing (evaluated before woi wrote it); {method} is left out of "
                   "the contact-foot-speed plot until it is evaluated again")

@@ -60,6 +60,9 @@ def band_stats(speed: np.ndarray, band: tuple[float, float]) -> tuple[np.ndarray
     return mean, low, high
 
 
+DEFAULT_BAND = (10.0, 90.0)   # percentiles of the contact-foot-speed band (Figs. 3/5)
+
+
 @dataclass(frozen=True)
 class SpeedBands:
     """Per-step (mean, low, high) of the contact-foot speed over `episodes` episodes: what Figs. 3/5
@@ -69,10 +72,10 @@ class SpeedBands:
     low: np.ndarray
     high: np.ndarray
     episodes: int
-    band: tuple[float, float] = (10.0, 90.0)   # the percentiles `low` and `high` are
+    band: tuple[float, float] = DEFAULT_BAND   # the percentiles `low` and `high` are
 
 
-def speed_bands(speed: np.ndarray, band: tuple[float, float] = (10.0, 90.0)) -> SpeedBands:
+def speed_bands(speed: np.ndarray, band: tuple[float, float] = DEFAULT_BAND) -> SpeedBands:
     return SpeedBands(*band_stats(speed, band), episodes=int(np.asarray(speed).shape[0]),
                       band=(float(band[0]), float(band[1])))
 
@@ -93,7 +96,7 @@ def load_speed_bands(path: str | Path) -> dict[str, SpeedBands]:
     with np.load(path) as z:
         scenarios = dict.fromkeys(k.rsplit("|", 1)[0] for k in z.files)
         return {sc: SpeedBands(z[f"{sc}|mean"], z[f"{sc}|low"], z[f"{sc}|high"], int(z[f"{sc}|episodes"]),
-                               tuple(map(float, z[f"{sc}|band"])) if f"{sc}|band" in z.files else (10.0, 90.0))
+                               tuple(map(float, z[f"{sc}|band"])) if f"{sc}|band" in z.files else DEFAULT_BAND)
                 for sc in scenarios}
 
 
@@ -101,7 +104,7 @@ def plot_contact_foot_speed(
     series: Mapping[str, Mapping[str, np.ndarray]] | Mapping[str, np.ndarray],
     path: str | Path,
     v_slip: float | None = None,
-    band: tuple[float, float] = (10.0, 90.0),
+    band: tuple[float, float] = DEFAULT_BAND,
     title: str = "Tangential velocity of the contact foot",
 ) -> Path:
     """``series[scenario][method]`` (or ``series[method]`` for one panel) → one panel per scenario,
