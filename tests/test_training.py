@@ -185,6 +185,21 @@ def test_schedule_replays_its_overrides_stage_by_stage_and_resumes_inside_a_stag
         main(common + ["--resume", "--preset", "paper"])
 
 
+def test_plain_run_trains_its_iterations_and_a_resume_adds_more(tmp_path):
+    from woi.cli import main
+
+    run = tmp_path / "run"
+    common = ["train", "--num-envs", "8", "--steps-per-env", "4", "--save-interval", "1", "--run-dir", str(run)]
+    assert main(common + ["--iterations", "2", "--set", "env.rewards.scales.termination=-100"]) == 0
+    assert load_checkpoint(run / "checkpoints" / "latest.pt")["iteration"] == 2
+    with pytest.raises(SystemExit, match="already holds a run"):
+        main(common + ["--iterations", "1"])
+    assert main(common + ["--resume", "--iterations", "1"]) == 0          # counts from the checkpoint
+    state = load_checkpoint(run / "checkpoints" / "latest.pt")
+    assert state["iteration"] == 3 and state["env_steps"] == 3 * 8 * 4
+    assert state["experiment"]["env"]["rewards"]["scales"]["termination"] == -100   # the run's own config
+
+
 def test_schedule_stages_must_end_in_order():
     from woi.rl.schedule import Schedule, Stage
     with pytest.raises(ValueError, match=r"increasing iterations >= 1, got \[5, 3\]"):

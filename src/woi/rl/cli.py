@@ -73,6 +73,13 @@ def _experiment(args: argparse.Namespace, checkpoint: dict | None, overrides: li
 
 
 def _train(args: argparse.Namespace) -> int:
+    """Train stage by stage. A `--schedule` (woi.rl.schedule) supplies the stages and says where to
+    stop; a plain run is one stage of `--iterations` more with no overrides. Resuming picks up inside
+    the current stage. `--time-limit` bounds the whole call, env construction included, and `--set`
+    applies on top of every stage of this call (give it again when resuming)."""
+    import time  # noqa: PLC0415
+
+    from woi.rl.schedule import Stage, overrides_at  # noqa: PLC0415
     from woi.rl.trainer import Trainer  # noqa: PLC0415 — keeps `woi --help` fast
 
     run_dir = Path(args.run_dir or f"runs/{args.preset}_{args.method}_s{args.seed}")
@@ -86,27 +93,42 @@ def _train(args: argparse.Namespace) -> int:
     if followed is not None and followed != args.schedule:
         # A schedule run resumed without it would train past the schedule's end with its last settings.
         raise SystemExit(f"{run_dir} follows schedule {followed!r}: resume it with --schedule {followed}")
-    if args.schedule:
-        return _train_schedule(args, run_dir, latest)
+    stages = _schedule_stages(args, run_dir) if args.schedule else None
+    deadline = time.time() + args.time_limit * 60 if args.time_limit else None
     checkpoint = _load_latest(args, latest) if args.resume else None
-    exp = _experiment(args, checkpoint, args.set or [])
-    trainer = Trainer(exp, run_dir, resume=args.resume, backend=args.backend, checkpoint=checkpoint)
-    print(f"run dir: {run_dir}  (iteration {trainer.iteration}, {trainer.env_steps} env steps so far)")
-    iterations = DEFAULT_ITERATIONS if args.iterations is None else args.iterations
-    trainer.learn(iterations, time_limit_s=args.time_limit * 60 if args.time_limit else None)
-    trainer.close()
-    _print_done(trainer)
-    return 0
+    if stages is None:
+        more = DEFAULT_ITERATIONS if args.iterations is None else args.iterations
+        stages = (Stage((checkpoint["iteration"] if checkpoint is not None else 0) + more),)
+    while True:
+        if deadline is not None and time.time() >= deadline:
+            print("time limit reached; resume with the same command and --resume")
+            return 0
+        iteration = checkpoint["iteration"] if checkpoint is not None else 0
+        found = overrides_at(stages, iteration)
+        if found is None:
+            print(f"{f'schedule {args.schedule}' if args.schedule else 'run'} complete at iteration {iteration}")
+            return 0
+        stage, overrides = found
+        exp = _experiment(args, checkpoint, overrides + list(args.set or []))
+        trainer = Trainer(exp, run_dir, resume=checkpoint is not None, backend=args.backend, checkpoint=checkpoint)
+        print(f"run dir: {run_dir}: iterations {trainer.iteration} -> {stage.until} "
+              f"({trainer.env_steps} env steps so far)")
+        if args.schedule:
+            print(f"schedule {args.schedule}: {stage.note or 'next stage'} "
+                  f"({' '.join(stage.overrides) or 'no new overrides'})")
+        left_s = None if deadline is None else max(deadline - time.time(), 0.0)
+        trainer.learn(stage.until - trainer.iteration, time_limit_s=left_s)
+        trainer.close()
+        _print_done(trainer)
+        if trainer.iteration < stage.until or trainer.interrupted:   # the checkpoint holds the place
+            return 0
+        checkpoint = _load_latest(args, latest)
 
 
-def _train_schedule(args: argparse.Namespace, run_dir: Path, latest: Path) -> int:
-    """Replay a schedule (woi.rl.schedule) stage by stage; resuming picks up inside the current stage.
-    The schedule says where to stop; `--time-limit` bounds the whole call, env construction included.
-    `--set` applies on top of every stage of this call (give it again when resuming)."""
-    import time  # noqa: PLC0415
-
-    from woi.rl.schedule import get_schedule, overrides_at  # noqa: PLC0415
-    from woi.rl.trainer import Trainer  # noqa: PLC0415
+def _schedule_stages(args: argparse.Namespace, run_dir: Path) -> tuple:
+    """The stages of `--schedule`, checked against the command line; records the schedule in the
+    run dir so that a resume without it is refused."""
+    from woi.rl.schedule import get_schedule  # noqa: PLC0415
 
     if args.iterations is not None:
         raise SystemExit(f"--iterations {args.iterations} with --schedule {args.schedule}: "
@@ -120,30 +142,7 @@ def _train_schedule(args: argparse.Namespace, run_dir: Path, latest: Path) -> in
               "stages (iterations) no longer match its budget in env steps")
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / SCHEDULE_MARKER).write_text(json.dumps({"schedule": args.schedule}))
-    deadline = time.time() + args.time_limit * 60 if args.time_limit else None
-    resume = args.resume
-    while True:
-        if deadline is not None and time.time() >= deadline:
-            print("time limit reached; resume with the same command and --resume")
-            return 0
-        checkpoint = _load_latest(args, latest) if resume else None
-        iteration = checkpoint["iteration"] if checkpoint is not None else 0
-        found = overrides_at(schedule.stages, iteration)
-        if found is None:
-            print(f"schedule {args.schedule} complete at iteration {iteration}")
-            return 0
-        stage, overrides = found
-        exp = _experiment(args, checkpoint, overrides + list(args.set or []))
-        trainer = Trainer(exp, run_dir, resume=resume, backend=args.backend, checkpoint=checkpoint)
-        print(f"schedule {args.schedule}: iterations {trainer.iteration} -> {stage.until}: "
-              f"{stage.note or 'next stage'} ({' '.join(stage.overrides) or 'no new overrides'})")
-        left_s = None if deadline is None else max(deadline - time.time(), 0.0)
-        trainer.learn(stage.until - trainer.iteration, time_limit_s=left_s)
-        trainer.close()
-        _print_done(trainer)
-        if trainer.iteration < stage.until or trainer.interrupted:   # the checkpoint holds the place
-            return 0
-        resume = True
+    return schedule.stages
 
 
 def _print_done(trainer) -> None:
