@@ -112,6 +112,26 @@ def test_alive_mask_truncation_ignores_later_steps():
     assert m.contact_steps[0] == 4 * 2 and m.slip_steps[0] == 0
 
 
+def test_stance_time_is_contact_time_per_touchdown():
+    """T_stance by hand, 10 steps at 0.02 s: run 0 foot 0 in contact on steps 0–2 and 6–9 (two runs,
+    7 steps), foot 1 on steps 4–5 (one run, 2 steps); run 1 falls at step 2: foot 0 in contact on
+    steps 0–1 and 3–9 only counts its first run (2 steps), foot 1 never touches.
+    Pooled (7 + 2 + 2) · 0.02 s / 4 touchdowns = 0.055 s."""
+    contact = np.zeros((2, 10, 2), bool)
+    contact[0, [0, 1, 2, 6, 7, 8, 9], 0] = True
+    contact[0, [4, 5], 1] = True
+    contact[1, [0, 1, 3, 4, 5, 6, 7, 8, 9], 0] = True
+    zs = np.full((2, 10), STAND)
+    zs[1, 2:] = 0.30
+    m = episode_metrics(_batch(np.zeros((2, 10)), zs=zs, foot_contact=contact), TH)
+    assert m.touchdowns.tolist() == [3, 1]
+    np.testing.assert_allclose(m.contact_seconds, [9 * DT, 2 * DT])
+    r = m.summarize("mu=1.0")
+    assert r.T_stance == pytest.approx(11 * DT / 4)
+    assert math.isnan(episode_metrics(_batch(np.zeros((1, 10)), foot_contact=np.zeros((1, 10, 2), bool)),
+                                      TH).summarize().T_stance)
+
+
 def test_slip_counted_only_in_contact_and_above_threshold():
     """Pooled E_slip (eq. 13) vs the per-episode mean, by hand:
     run 0: foot 0 in contact 4 steps, xy speeds 0, 0.3, 0.1, 0.2 → 2 slips / 4 contacts; foot 1 swings

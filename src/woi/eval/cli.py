@@ -42,7 +42,7 @@ def _eval(args: argparse.Namespace) -> int:
         traces[key] = runs
         for name, r in results[key].items():
             print(f"{key:>14} {name:>10}: surv {r.E_surv:5.1f}  succ {r.E_succ:5.1f}  stuck {r.E_stuck:5.1f}  "
-                  f"slip {r.E_slip:5.2f}  T_trial {r.T_trial:5.2f} s  (N={r.N})")
+                  f"slip {r.E_slip:5.2f}  T_trial {r.T_trial:5.2f} s  T_stance {r.T_stance:4.2f} s  (N={r.N})")
     result_files = sorted(out.glob("results_*.json"))
     all_results = tables.load_results(*result_files)
     note = tables.budget_note(*result_files)

@@ -47,6 +47,9 @@ Definitions (the thresholds are ``EvalThresholds``; ``describe()`` prints them)
 * slip (eq. 13): a foot in contact whose horizontal (xy) speed exceeds v_slip, on an alive step.
   E_slip pools slip and contact counts over all feet, steps and episodes (the eq.'s ratio of sums);
   ``E_slip_episode_mean`` is the mean of the per-episode ratios, for comparison.
+* T_stance (not in the paper; a gait diagnostic): contact time per touchdown, pooled over feet and
+  episodes — foot-steps in contact × dt / the contact runs they form. It tells a tapping gait
+  (short stances; the foot rarely comes to rest, so E_slip is high even on μ = 1.0) from a walking one.
 * T_trial: time (t+1)·dt of the first step with progress ≥ d_target, mean over successful runs.
 * truncated: a run that neither fell nor lasted ``episode_steps`` steps; it is judged on the steps
   it has, and counted in ``ScenarioResult.n_truncated`` so a short recording is visible.
@@ -263,6 +266,8 @@ class EpisodeMetrics:
     truncated: np.ndarray  # (N,) bool, neither fell nor lasted episode_steps
     slip_steps: np.ndarray  # (N,) int, foot-steps in contact and slipping
     contact_steps: np.ndarray  # (N,) int, foot-steps in contact
+    contact_seconds: np.ndarray  # (N,) float, contact_steps × dt
+    touchdowns: np.ndarray  # (N,) int, contact runs (a foot in contact at the first step starts one)
 
     @classmethod
     def concat(cls, parts: list[EpisodeMetrics]) -> EpisodeMetrics:
@@ -285,6 +290,7 @@ class EpisodeMetrics:
         has_contact = self.contact_steps > 0
         per_episode = self.slip_steps[has_contact] / self.contact_steps[has_contact]
         trial = self.reach_time[self.success]
+        touchdowns = int(self.touchdowns.sum())
         return ScenarioResult(
             scenario=scenario,
             n_episodes=n,
@@ -300,6 +306,7 @@ class EpisodeMetrics:
             slip_steps=slips,
             contact_steps=contacts,
             n_truncated=int(np.count_nonzero(self.truncated)),
+            T_stance=float(self.contact_seconds.sum() / touchdowns) if touchdowns else math.nan,
         )
 
 
@@ -321,6 +328,7 @@ class ScenarioResult:
     slip_steps: int
     contact_steps: int
     n_truncated: int
+    T_stance: float | None = None   # s; None in results written before it existed (tables: "–")
 
     @property
     def N(self) -> int:
@@ -387,6 +395,8 @@ def episode_metrics(batch: EpisodeBatch, thresholds: EvalThresholds) -> EpisodeM
         )
     with np.errstate(invalid="ignore"):
         slipping = contact & (speed > thresholds.slip_speed_mps)
+    landed_before = np.zeros_like(contact)
+    landed_before[:, 1:] = contact[:, :-1]
 
     return EpisodeMetrics(
         fell=fell,
@@ -400,6 +410,8 @@ def episode_metrics(batch: EpisodeBatch, thresholds: EvalThresholds) -> EpisodeM
         truncated=truncated,
         slip_steps=slipping.sum(axis=(1, 2)).astype(int),
         contact_steps=contact.sum(axis=(1, 2)).astype(int),
+        contact_seconds=contact.sum(axis=(1, 2)) * batch.dt,
+        touchdowns=(contact & ~landed_before).sum(axis=(1, 2)).astype(int),
     )
 
 

@@ -30,7 +30,7 @@ Results = Mapping[str, Mapping[str, ScenarioResult]]
 Section = tuple[str | None, Sequence[str]]
 
 # Decimals as the paper prints them: rates to 0.1 %, slip rates to 0.01 %, times to 0.1 s.
-DECIMALS = {"E_surv": 1, "E_succ": 1, "E_stuck": 1, "E_slip": 2, "T_trial": 1}
+DECIMALS = {"E_surv": 1, "E_succ": 1, "E_stuck": 1, "E_slip": 2, "T_trial": 1, "T_stance": 2}
 SYMBOLS = {"E_surv": "E_surv", "E_succ": "E_succ", "E_stuck": "E_stuck", "E_slip": "E_slip"}
 
 TABLE3_SECTIONS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -42,7 +42,7 @@ CSV_COLUMNS = (
     "section", "method", "method_label", "scenario", "n_episodes",
     "E_surv", "E_surv_paper", "E_succ", "E_succ_paper", "E_stuck", "E_stuck_paper",
     "E_slip", "E_slip_paper", "E_slip_episode_mean", "E_fall",
-    "T_trial", "T_trial_std", "T_trial_paper_table1", "mean_distance", "n_truncated",
+    "T_trial", "T_trial_std", "T_trial_paper_table1", "mean_distance", "n_truncated", "T_stance",
 )
 
 
@@ -114,6 +114,7 @@ def table_rows(results: Results, sections: Sequence[Section], scenarios: Sequenc
                 row["T_trial_paper_table1"] = paper_t_trial(method)
                 row["mean_distance"] = ours.mean_distance if ours else None
                 row["n_truncated"] = ours.n_truncated if ours else None
+                row["T_stance"] = ours.T_stance if ours else None
                 rows.append(row)
     return rows
 
@@ -154,24 +155,29 @@ def markdown_table(
                 lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
 
-    # T_trial: ours per scenario, the paper's single Table 1 value per method.
-    header = ["Method"] + list(scenarios) + ["paper (Table 1)"]
-    lines += ["T_trial (s), mean over successful runs:", ""]
-    lines.append("| " + " | ".join(_md_escape(h) for h in header) + " |")
-    lines.append("|" + "---|" + "---:|" * (len(header) - 1))
-    done: set[str] = set()
-    for _, methods in sections:
-        for method in methods:
-            key = _find_method(results, method) or method
-            if key in done:
-                continue
-            done.add(key)
-            label = next(lbl for lbl, ms in sections if method in ms)
-            row = [by_key[(label or "", key, s)] for s in scenarios]
-            cells = [_md_escape(method_label(key))] + [_fmt(r["T_trial"], 1) for r in row]
-            cells.append(_fmt(paper_t_trial(method), 1))
-            lines.append("| " + " | ".join(cells) + " |")
-    lines.append("")
+    # Per-scenario times: T_trial with the paper's single Table 1 value per method; T_stance (ours only).
+    per_scenario = (("T_trial (s), mean over successful runs:", "T_trial", True),
+                    ("T_stance (s), contact time per touchdown (a gait diagnostic; not in the paper):",
+                     "T_stance", False))
+    for caption, metric, with_paper in per_scenario:
+        header = ["Method"] + list(scenarios) + (["paper (Table 1)"] if with_paper else [])
+        lines += [caption, ""]
+        lines.append("| " + " | ".join(_md_escape(h) for h in header) + " |")
+        lines.append("|" + "---|" + "---:|" * (len(header) - 1))
+        done: set[str] = set()
+        for _, methods in sections:
+            for method in methods:
+                key = _find_method(results, method) or method
+                if key in done:
+                    continue
+                done.add(key)
+                label = next(lbl for lbl, ms in sections if method in ms)
+                row = [by_key[(label or "", key, s)] for s in scenarios]
+                cells = [_md_escape(method_label(key))] + [_fmt(r[metric], DECIMALS[metric]) for r in row]
+                if with_paper:
+                    cells.append(_fmt(paper_t_trial(method), 1))
+                lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
 
     counts = sorted({r["n_episodes"] for r in rows if r["n_episodes"] is not None})
     if counts:
