@@ -345,7 +345,8 @@ class ScenarioResult:
         unknown = set(data) - names
         if unknown:
             raise ValueError(f"ScenarioResult.from_dict: unknown keys {sorted(unknown)}")
-        return cls(**{k: (math.nan if v is None else v) for k, v in data.items()})
+        optional = {f.name for f in fields(cls) if f.default is None}   # None there: not measured
+        return cls(**{k: (math.nan if v is None and k not in optional else v) for k, v in data.items()})
 
 
 def episode_metrics(batch: EpisodeBatch, thresholds: EvalThresholds) -> EpisodeMetrics:
