@@ -32,13 +32,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import woi.sim.render  # noqa: F401 — GL backend before mujoco (sim2sim shares the model code)
-
 import numpy as np
 import torch
 from tensordict import TensorDict
 from tqdm import tqdm
 
+import woi.sim.render  # noqa: F401 — GL backend before mujoco (sim2sim shares the model code)
 from woi.deploy.rate import FixedRateLoop, RateConfig
 from woi.deploy.real import RealRobot, robot_config_for
 from woi.deploy.robot_config import RobotState
@@ -160,7 +159,8 @@ def bench_jitter(spec: RuntimeSpec, onnx: OnnxPolicy, ticks: int, scene_cfg) -> 
         out[name] = {"ticks": st["ticks"], "late_ticks": st["overruns"], "skipped": st["skipped"],
                      "jitter_mean_ms": 1e3 * st["mean"], "jitter_p50_ms": 1e3 * st["p50"],
                      "jitter_p99_ms": 1e3 * st["p99"], "jitter_max_ms": 1e3 * st["max"],
-                     "work_mean_ms": 1e3 * float(np.mean(compute)), "work_p99_ms": 1e3 * float(np.percentile(compute, 99))}
+                     "work_mean_ms": 1e3 * float(np.mean(compute)),
+                     "work_p99_ms": 1e3 * float(np.percentile(compute, 99))}
 
     run("idle", lambda: None)
 

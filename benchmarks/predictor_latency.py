@@ -77,7 +77,8 @@ def main() -> None:
         build_tiny_qwen(d, TinyQwenConfig())
         cfg = QwenLoraConfig(model=d, rank=4, image_size=56, local_files_only=True, device="cpu")
         tiny = QwenLoraPredictor(cfg=cfg)
-        out["qwen_lora_tiny_cpu_batch1"] = _with_ratios(_time(lambda: tiny.predict(image), max(3, args.repeats // 2)), ref_s)
+        tiny_s = _time(lambda: tiny.predict(image), max(3, args.repeats // 2))
+        out["qwen_lora_tiny_cpu_batch1"] = _with_ratios(tiny_s, ref_s)
         out["qwen_lora_tiny_cpu_batch1"]["config"] = {"text_layers": 2, "hidden": 64, "vision_depth": 2,
                                                       "image_size": 56, "rank": 4}
 

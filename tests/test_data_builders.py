@@ -3,8 +3,14 @@
 import numpy as np
 import pytest
 
-from woi.data.builders import (VideoBuildConfig, build_from_image_folder, build_from_videos, dhash, hamming,
-                               read_video_labels)
+from woi.data.builders import (
+    VideoBuildConfig,
+    build_from_image_folder,
+    build_from_videos,
+    dhash,
+    hamming,
+    read_video_labels,
+)
 from woi.data.images import ImageError, load_image, save_image
 
 

@@ -17,8 +17,9 @@ def test_synth_stats_split_export(tmp_path, capsys):
     assert (tmp_path / "sheet.png").stat().st_size > 1000
     assert main(["dataset", "split", str(out / "manifest.jsonl"), "--out", str(tmp_path / "re.csv"),
                  "--fractions", "1", "0", "0"]) == 0
-    assert main(["dataset", "export", str(tmp_path / "re.csv"), "--out", str(tmp_path / "flat"), "--format", "jsonl"]) == 0
-    rows = [json.loads(l) for l in (tmp_path / "flat.jsonl").read_text().splitlines()]
+    assert main(["dataset", "export", str(tmp_path / "re.csv"), "--out", str(tmp_path / "flat"),
+                 "--format", "jsonl"]) == 0
+    rows = [json.loads(line) for line in (tmp_path / "flat.jsonl").read_text().splitlines()]
     assert len(rows) == 40 and {r["split"] for r in rows} == {"train"}
     datasets = pytest.importorskip("datasets")
     assert main(["dataset", "export", str(out / "manifest.jsonl"), "--out", str(tmp_path / "hf")]) == 0

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from woi.data.images import save_image
-from woi.data.manifest import (Manifest, ManifestError, SplitConfig, make_row, read_manifest,
-                               split_by_source)
+from woi.data.manifest import Manifest, ManifestError, SplitConfig, make_row, read_manifest, split_by_source
 from woi.data.surfaces import SURFACE_NAMES, SURFACES, Surface, canonical_name, get_surface
 
 

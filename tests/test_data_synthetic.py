@@ -20,9 +20,9 @@ def test_textures_deterministic_per_seed_and_varied_across_seeds():
 
 
 def test_rendered_views_are_labeled_and_vary(tmp_path):
+    from woi.data.images import load_image
     from woi.data.manifest import read_manifest
     from woi.data.synthetic import SynthConfig, TerrainRenderer, generate
-    from woi.data.images import load_image
 
     cfg = SynthConfig(per_surface=3, views_per_scene=3, image_size=32, texture_size=64)
     m = generate(tmp_path, cfg, split=None, progress=False)
@@ -87,7 +87,8 @@ def test_rendering_works_when_mujoco_was_imported_first_without_mujoco_gl():
     import subprocess
     import sys
 
-    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")}
+    gl_vars = ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")
+    env = {k: v for k, v in os.environ.items() if k not in gl_vars}
     code = (
         "import mujoco\n"
         "from woi.sim.render import Renderer, gl_backend\n"

@@ -34,8 +34,7 @@ DOMAIN = 1
 
 # ----------------------------------------------------------------------------------- fake robot
 def fake_robot_main(domain: int, cmd_topic: str, state_topic: str, q0: list[float]) -> None:
-    from unitree_sdk2py.core.channel import (ChannelFactoryInitialize, ChannelPublisher,
-                                             ChannelSubscriber)
+    from unitree_sdk2py.core.channel import ChannelFactoryInitialize, ChannelPublisher, ChannelSubscriber
     from unitree_sdk2py.idl.default import unitree_hg_msg_dds__LowState_
     from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowCmd_, LowState_
     from unitree_sdk2py.utils.crc import CRC
@@ -257,8 +256,13 @@ def test_wireless_remote_parsing_and_gamepad_command():
 @requires_sdk
 def test_conversions_roundtrip_with_valid_crc():
     from woi.deploy.robot_config import JointCommand, RobotState
-    from woi.deploy.unitree_bridge import (command_to_lowcmd, crc_ok, lowcmd_to_command,
-                                           lowstate_to_state, state_to_lowstate)
+    from woi.deploy.unitree_bridge import (
+        command_to_lowcmd,
+        crc_ok,
+        lowcmd_to_command,
+        lowstate_to_state,
+        state_to_lowstate,
+    )
     rng = np.random.default_rng(0)
     cmd = JointCommand(*(rng.normal(size=N_JOINTS).astype(np.float32).astype(float) for _ in range(5)))
     msg = command_to_lowcmd(cmd, mode_machine=MODE_MACHINE)

@@ -12,8 +12,14 @@ import torch
 from deploy_helpers import tiny_checkpoint, tiny_export
 
 from woi.deploy.robot_config import RobotState, g1_robot_config
-from woi.deploy.runtime import (OnnxPolicy, PolicyRuntime, RuntimeSpec, TorchPolicy, load_runtime_policy,
-                                state_from_robot)
+from woi.deploy.runtime import (
+    OnnxPolicy,
+    PolicyRuntime,
+    RuntimeSpec,
+    TorchPolicy,
+    load_runtime_policy,
+    state_from_robot,
+)
 from woi.envs import observations as ob
 from woi.rl.policy import load_policy
 

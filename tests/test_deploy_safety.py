@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from woi.deploy.robot_config import G1RobotConfig, JointCommand, RobotState, g1_robot_config
-from woi.deploy.safety import (ImplausibleStateError, SafetyConfig, SafetyLayer, SafetyMode,
-                               tilt_deg)
+from woi.deploy.safety import ImplausibleStateError, SafetyConfig, SafetyLayer, SafetyMode, tilt_deg
 
 
 class Clock:

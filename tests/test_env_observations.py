@@ -129,7 +129,7 @@ def test_history_newest_column_is_current_step_and_oldest_drops_out():
         assert torch.equal(h0, h0[..., -1:].expand_as(h0))
         gen = torch.Generator().manual_seed(2)
         columns = []
-        for k in range(L + 2):
+        for _ in range(L + 2):
             actions = 0.3 * torch.randn(n, j, generator=gen)
             prev = obs["history"]
             obs, _, dones, _ = env.step(actions)
@@ -219,7 +219,8 @@ def test_critic_is_clean_actor_plus_mu_pred_and_privileged_terms():
         # With sensor noise on, the actor's proprioception differs from the truth; the critic's does not.
         assert not torch.allclose(p[:, sl["qd"]], c[:, sl["qd"]])
         torch.testing.assert_close(c[:, sl["qd"]], s.joint_vel * 0.05)
-        torch.testing.assert_close(c[:, sl["gravity"]], quat_rotate_inverse(s.base_quat, torch.tensor([[0.0, 0, -1]] * n)))
+        down = torch.tensor([[0.0, 0, -1]] * n)
+        torch.testing.assert_close(c[:, sl["gravity"]], quat_rotate_inverse(s.base_quat, down))
         torch.testing.assert_close(p[:, sl["command"]], c[:, sl["command"]])   # commands are not sensed
         i = pd
         torch.testing.assert_close(c[:, i], obs["mu_pred"][:, 0])

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from woi.eval.scenarios import ScenarioError
 from woi.eval.metrics import ScenarioResult
+from woi.eval.scenarios import ScenarioError
 from woi.eval.selection import SelectionConfig, checkpoints_of, selection_score
 
 

@@ -270,7 +270,8 @@ def test_speed_bands_round_trip_and_plot_like_the_arrays(tmp_path):
     rng = np.random.default_rng(1)
     speed = rng.uniform(0, 0.3, (12, 50))
     speed[:, 7] = np.nan                                        # a step with no foot in contact
-    saved = save_speed_bands(tmp_path / "foot_speed_woi.npz", {"mu=0.1": speed_bands(speed), "1.0->0.1": speed_bands(speed[:5])})
+    saved = save_speed_bands(tmp_path / "foot_speed_woi.npz",
+                             {"mu=0.1": speed_bands(speed), "1.0->0.1": speed_bands(speed[:5])})
     loaded = load_speed_bands(saved)
     assert set(loaded) == {"mu=0.1", "1.0->0.1"} and loaded["1.0->0.1"].episodes == 5
     mean, low, high = band_stats(speed, (10, 90))

@@ -101,7 +101,8 @@ def test_fit_noise_model_recovers_bias_spread_and_dropout(tmp_path):
 def test_apply_noise_batched_torch(tmp_path):
     from woi.perception.oracle import NoiseModel, SurfaceNoise, apply_noise
 
-    model = NoiseModel(surfaces={"icy": SurfaceNoise(0.1, 0.05, 0.01, 10), "dry_street": SurfaceNoise(0.74, -0.1, 0.02, 10)},
+    model = NoiseModel(surfaces={"icy": SurfaceNoise(0.1, 0.05, 0.01, 10),
+                                 "dry_street": SurfaceNoise(0.74, -0.1, 0.02, 10)},
                        global_=SurfaceNoise(float("nan"), 0, 0.01, 20), dropout=0.2, dropout_value=0.1)
     mu = torch.full((20000,), 0.74)
     g = torch.Generator().manual_seed(0)

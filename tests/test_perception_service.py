@@ -35,7 +35,8 @@ def test_no_data_then_ok_then_stale():
     clock.t = 5.0
     r = svc.read()
     assert r.status == "stale" and r.mu == 0.6 and r.age_s == 5.0
-    strict = FrictionService(lambda im: np.array([0.6]), slot, ServiceConfig(max_age_s=2.0, stale_uses_safe=True), clock=clock)
+    strict = FrictionService(lambda im: np.array([0.6]), slot, ServiceConfig(max_age_s=2.0, stale_uses_safe=True),
+                             clock=clock)
     strict.step()
     clock.t = 9.0
     assert strict.read().mu == 0.1 and strict.read().status == "stale"

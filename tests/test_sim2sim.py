@@ -13,7 +13,7 @@ import torch
 from deploy_helpers import tiny_checkpoint
 
 from woi.assets import scene
-from woi.deploy.sim2sim import (Sim2SimConfig, SimRobot, build_sim2sim, full_fidelity, surface_for_mu)
+from woi.deploy.sim2sim import Sim2SimConfig, SimRobot, build_sim2sim, full_fidelity, surface_for_mu
 from woi.eval.scenarios import parse_scenario
 from woi.sim.mujoco_cpu import MujocoCpuBackend
 

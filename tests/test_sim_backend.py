@@ -233,8 +233,10 @@ def test_stepping_pattern_lifts_each_leg_in_turn():
     knee_l, knee_r = cfg.actuated_joints.index("left_knee_joint"), cfg.actuated_joints.index("right_knee_joint")
     quarter = pattern.targets(np.array([0.25, 0.75]))          # sin = +1 then −1
     default = cfg.default_joint_pos()
-    assert quarter[0, knee_l] == pytest.approx(default[knee_l] + 0.2) and quarter[0, knee_r] == pytest.approx(default[knee_r])
-    assert quarter[1, knee_r] == pytest.approx(default[knee_r] + 0.2) and quarter[1, knee_l] == pytest.approx(default[knee_l])
+    assert quarter[0, knee_l] == pytest.approx(default[knee_l] + 0.2)
+    assert quarter[0, knee_r] == pytest.approx(default[knee_r])
+    assert quarter[1, knee_r] == pytest.approx(default[knee_r] + 0.2)
+    assert quarter[1, knee_l] == pytest.approx(default[knee_l])
     with pytest.raises(ValueError, match="0.9"):
         SteppingConfig(amplitude=0.9)
 

@@ -159,7 +159,8 @@ def frames_from_video(path: Path, fps: float, report: BuildReport, max_consecuti
 
 
 def build_from_videos(video_dir: str | Path, labels: str | Path, out_dir: str | Path,
-                      cfg: VideoBuildConfig = VideoBuildConfig(), progress: bool = True) -> tuple[Manifest, BuildReport]:
+                      cfg: VideoBuildConfig = VideoBuildConfig(),
+                      progress: bool = True) -> tuple[Manifest, BuildReport]:
     """Extract labeled frames of every labeled video in `video_dir` into `out_dir/images/`."""
     from tqdm import tqdm
 

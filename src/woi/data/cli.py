@@ -37,7 +37,8 @@ def _stats(args) -> int:
 
     m = read_manifest(args.manifest, check_files=not args.no_check)
     print(surface_table(m))
-    sheet = contact_sheet(m, args.sheet or Path(args.manifest).with_name("contact_sheet.png"), per_surface=args.per_surface)
+    sheet_path = args.sheet or Path(args.manifest).with_name("contact_sheet.png")
+    sheet = contact_sheet(m, sheet_path, per_surface=args.per_surface)
     print(f"contact sheet: {sheet}")
     return 0
 

@@ -10,9 +10,9 @@ from __future__ import annotations
 import csv
 import json
 from collections import Counter, defaultdict
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 
@@ -41,7 +41,7 @@ class ManifestRow:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict, where: str = "row") -> "ManifestRow":
+    def from_dict(cls, d: dict, where: str = "row") -> ManifestRow:
         known = {f.name for f in fields(cls)}
         missing = [k for k in ("image", "surface", "mu", "source_id") if k not in d or d[k] in (None, "")]
         if missing:
@@ -81,7 +81,7 @@ class Manifest:
         p = Path(row.image)
         return p if p.is_absolute() else self.root / p
 
-    def subset(self, split: str) -> "Manifest":
+    def subset(self, split: str) -> Manifest:
         if split not in SPLITS:
             raise ManifestError(f"unknown split {split!r}; expected one of {SPLITS}")
         return Manifest([r for r in self.rows if r.split == split], self.root)

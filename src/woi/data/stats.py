@@ -49,7 +49,8 @@ def contact_sheet(manifest: Manifest, out_png: str | Path, per_surface: int = 8,
     for i, name in enumerate(names):
         rows = by_surface[name]
         pick = rng.choice(len(rows), size=min(per_surface, len(rows)), replace=False)
-        draw.text((6, i * thumb + thumb // 2 - 12), f"{name}\nmu={get_surface(name).mu:.2f} n={len(rows)}", fill=(0, 0, 0))
+        label = f"{name}\nmu={get_surface(name).mu:.2f} n={len(rows)}"
+        draw.text((6, i * thumb + thumb // 2 - 12), label, fill=(0, 0, 0))
         for j, k in enumerate(pick):
             try:
                 img = load_image(manifest.path_of(rows[k]), size=(thumb, thumb))

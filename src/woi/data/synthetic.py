@@ -4,8 +4,8 @@ The scene is a row of friction tiles along +x (geoms `tile_000`, `tile_001`, ...
 friction is its surface's μ), textured with a procedural texture of its surface
 (woi.data.textures). By default it is the project's own G1 scene (woi.assets.scene, the floor the
 policy walks on) seen through the robot's `head_camera`; `scene="own"` is a robot-free fallback
-with a free camera at the same height and pitch. Images are grouped into *scenes*: one scene is one surface with one texture
-seed and one lighting seed, seen from several camera poses. Scenes are the `source_id` of the
+with a free camera at the same height and pitch. Images are grouped into *scenes*: one scene is one
+surface with one texture seed and one lighting seed, seen from several camera poses. Scenes are the `source_id` of the
 manifest, so a split by source holds out whole texture + lighting seeds, never single frames.
 
 Camera: the G1's head is ~1.2 m high; the camera is pitched down so its gaze meets the ground
@@ -25,7 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+# isort: split
 from woi.sim.render import Renderer  # sets MUJOCO_GL before mujoco is imported
+
+# isort: split
 
 import mujoco  # noqa: E402
 
@@ -97,7 +100,7 @@ class SurfaceLooks:
             mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"surf_tex_{name}"
         self.model: mujoco.MjModel | None = None
 
-    def bind(self, model: mujoco.MjModel) -> "SurfaceLooks":
+    def bind(self, model: mujoco.MjModel) -> SurfaceLooks:
         self.model = model
         obj = mujoco.mjtObj
         self.tex_id = {n: mujoco.mj_name2id(model, obj.mjOBJ_TEXTURE, f"surf_tex_{n}") for n in self.surfaces}

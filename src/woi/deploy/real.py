@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -140,7 +140,7 @@ class CameraSource:
             if not self.loop_file:
                 break
 
-    def start(self) -> "CameraSource":
+    def start(self) -> CameraSource:
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="woi-camera", daemon=True)
         self._thread.start()

@@ -164,7 +164,7 @@ class JointCommand:
     tau: np.ndarray
 
     @classmethod
-    def pd(cls, q, kp, kd, dq=None, tau=None) -> "JointCommand":
+    def pd(cls, q, kp, kd, dq=None, tau=None) -> JointCommand:
         q = np.asarray(q, dtype=np.float64)
         zeros = np.zeros_like(q)
         return cls(q=q.copy(), dq=zeros.copy() if dq is None else np.asarray(dq, float).copy(),
@@ -173,16 +173,16 @@ class JointCommand:
                    tau=zeros.copy() if tau is None else np.asarray(tau, float).copy())
 
     @classmethod
-    def damping(cls, n: int, kd: float) -> "JointCommand":
+    def damping(cls, n: int, kd: float) -> JointCommand:
         """kp = 0, a pure velocity damper: the robot sags slowly instead of going limp or stiff."""
         z = np.zeros(n)
         return cls(q=z.copy(), dq=z.copy(), kp=z.copy(), kd=np.full(n, float(kd)), tau=z.copy())
 
     @classmethod
-    def zero_torque(cls, n: int) -> "JointCommand":
+    def zero_torque(cls, n: int) -> JointCommand:
         z = np.zeros(n)
         return cls(q=z.copy(), dq=z.copy(), kp=z.copy(), kd=z.copy(), tau=z.copy())
 
-    def copy(self) -> "JointCommand":
+    def copy(self) -> JointCommand:
         return JointCommand(self.q.copy(), self.dq.copy(), self.kp.copy(), self.kd.copy(),
                             self.tau.copy())

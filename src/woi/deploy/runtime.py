@@ -29,9 +29,10 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -107,7 +108,7 @@ class RuntimeSpec:
         return tuple(self.input_shapes)
 
     @classmethod
-    def from_metadata(cls, meta: dict) -> "RuntimeSpec":
+    def from_metadata(cls, meta: dict) -> RuntimeSpec:
         scales = meta["observation_scales"]
         mu = meta.get("mu_pred", {})
         return cls(
@@ -125,13 +126,13 @@ class RuntimeSpec:
             preset=meta.get("preset", ""), method=meta.get("method", ""))
 
     @classmethod
-    def from_policy(cls, policy) -> "RuntimeSpec":
+    def from_policy(cls, policy) -> RuntimeSpec:
         from woi.rl.export import policy_metadata  # noqa: PLC0415 — avoids a cycle at import
 
         return cls.from_metadata(policy_metadata(policy))
 
     @classmethod
-    def from_file(cls, path: str | Path) -> "RuntimeSpec":
+    def from_file(cls, path: str | Path) -> RuntimeSpec:
         """From an export's JSON sidecar or from the metadata inside its .onnx."""
         path = Path(path)
         if path.suffix == ".onnx":

@@ -41,7 +41,10 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 import torch
 
+# isort: split
 from woi.sim.render import Renderer  # sets MUJOCO_GL before mujoco is imported
+
+# isort: split
 
 import mujoco  # noqa: E402
 
@@ -478,7 +481,8 @@ class Sim2Sim:
         self.robot.set_floor(self.scenario.tile_mus(self.robot.tile_edges, 0.0),
                              tex_seed=cfg.seed * 100_003 + episode, seam_free=cfg.texture_seam_free)
         self.robot.set_lighting(cfg.seed * 100_003 + episode)
-        j = self.scene_cfg.default_joint_pos() + dr.init_joint_noise * self.rng.uniform(-1, 1, len(self.spec.joint_names))
+        noise = self.rng.uniform(-1, 1, len(self.spec.joint_names))
+        j = self.scene_cfg.default_joint_pos() + dr.init_joint_noise * noise
         v = np.zeros(3)
         v[:2] = dr.init_base_vel * self.rng.uniform(-1, 1, 2)
         self.robot.reset(base_pos=[0.0, 0.0, self.scene_cfg.base_height], joint_pos=j, base_lin_vel=v)
@@ -486,7 +490,8 @@ class Sim2Sim:
         if self.truth is not None:
             self.truth.new_episode()
 
-    def run_episode(self, episode: int = 0, steps: int | None = None, on_tick=None) -> tuple[EpisodeMetrics, EpisodeTrace, dict, FrictionService]:
+    def run_episode(self, episode: int = 0, steps: int | None = None,
+                    on_tick=None) -> tuple[EpisodeMetrics, EpisodeTrace, dict, FrictionService]:
         cfg, robot = self.cfg, self.robot
         steps = steps or cfg.episode_steps
         self._reset_episode(episode)

@@ -40,9 +40,9 @@ from __future__ import annotations
 import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Callable
 
 import numpy as np
 
@@ -63,8 +63,7 @@ def sdk() -> SimpleNamespace:
     if _SDK is None:
         try:
             from unitree_sdk2py.core import channel
-            from unitree_sdk2py.idl.default import (unitree_hg_msg_dds__LowCmd_,
-                                                    unitree_hg_msg_dds__LowState_)
+            from unitree_sdk2py.idl.default import unitree_hg_msg_dds__LowCmd_, unitree_hg_msg_dds__LowState_
             from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowCmd_, LowState_
             from unitree_sdk2py.utils.crc import CRC
         except Exception as exc:  # ImportError, or cyclonedds' loader failing to find libddsc
@@ -296,7 +295,7 @@ class G1Bridge:
         self._watchdog: threading.Thread | None = None
 
     # ---------------------------------------------------------------------------------- lifecycle
-    def open(self) -> "G1Bridge":
+    def open(self) -> G1Bridge:
         s = sdk()
         _init_dds(self.config.domain_id, self.config.interface)
         self._cmd_msg = s.new_lowcmd()
@@ -331,7 +330,7 @@ class G1Bridge:
             self._pub.Close()
             self._pub = None
 
-    def __enter__(self) -> "G1Bridge":
+    def __enter__(self) -> G1Bridge:
         return self.open()
 
     def __exit__(self, *exc) -> None:
@@ -443,8 +442,8 @@ class G1Bridge:
                     self.stats.watchdog_commands += 1
 
     # ---------------------------------------------------------------------------------- start-up
-    def start_sequence(self, config: "StartConfig | None" = None,
-                       target_q: np.ndarray | None = None) -> "StartSequence":
+    def start_sequence(self, config: StartConfig | None = None,
+                       target_q: np.ndarray | None = None) -> StartSequence:
         """Zero torque → ramp to `target_q` (default: the robot config's pose) → hold."""
         return StartSequence(self.robot, config, target_q)
 

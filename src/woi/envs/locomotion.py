@@ -9,7 +9,7 @@ their own modules; this file only sequences them.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from rsl_rl.env import VecEnv

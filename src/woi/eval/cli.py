@@ -19,9 +19,9 @@ def _speed_bands_path(out: Path, method: str) -> Path:
 
 def _eval(args: argparse.Namespace) -> int:
     cfg = EvalConfig.from_args(args)          # bad scenarios / μ fail here, before any simulation
-    from woi.rl.policy import load_policy     # noqa: PLC0415 — heavy imports after argument checks
+    from woi.rl.policy import load_policy  # noqa: PLC0415 — heavy imports after argument checks
     policies = [load_policy(c, expect_preset=args.preset) for c in args.checkpoints]
-    from woi.eval import plots, tables        # noqa: PLC0415
+    from woi.eval import plots, tables  # noqa: PLC0415
     from woi.eval.runner import evaluate_policy  # noqa: PLC0415
 
     out = Path(args.out)

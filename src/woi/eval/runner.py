@@ -23,8 +23,13 @@ from woi.envs.geometry import quat_rotate_inverse
 from woi.envs.locomotion import LocomotionEnv
 from woi.envs.observations import GRAVITY
 from woi.eval.config import EvalConfig
-from woi.eval.metrics import EpisodeMetrics, EpisodeRecorder, contact_foot_speed, episode_metrics
-from woi.eval.metrics import tilt_from_projected_gravity
+from woi.eval.metrics import (
+    EpisodeMetrics,
+    EpisodeRecorder,
+    contact_foot_speed,
+    episode_metrics,
+    tilt_from_projected_gravity,
+)
 from woi.eval.scenarios import Scenario
 from woi.rl.policy import LoadedPolicy
 

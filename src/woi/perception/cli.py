@@ -85,7 +85,8 @@ def _fit_noise(args) -> int:
     res = evaluate(_make(args), m, split=args.split)
     model = fit_noise_model(res.pred, res.true, res.surface, outlier_threshold=args.outlier_threshold,
                             min_dropout=args.min_dropout, dropout_value=args.dropout_value,
-                            fitted_on={"predictor": args.backend, "checkpoint": str(args.checkpoint or "woi/checkpoints/predictor_cnn (shipped)"),
+                            fitted_on={"predictor": args.backend,
+                                       "checkpoint": str(args.checkpoint or "woi/checkpoints/predictor_cnn (shipped)"),
                                        "manifest": str(args.manifest), "split": args.split, "n": res.n,
                                        "mae": res.mae, "rmse": res.rmse})
     out = model.to_json(args.out or DEFAULT_NOISE_MODEL)
@@ -103,7 +104,8 @@ def register(subparsers) -> None:
         q.add_argument("--model", default="Qwen/Qwen2.5-VL-7B-Instruct", help="qwen_lora base model id or path")
         q.add_argument("--local-files-only", action="store_true", help="qwen_lora: never download")
         if need_ckpt:
-            q.add_argument("--checkpoint", help="cnn checkpoint folder / qwen_lora adapter folder (default: shipped cnn)")
+            q.add_argument("--checkpoint",
+                           help="cnn checkpoint folder / qwen_lora adapter folder (default: shipped cnn)")
 
     t = sub.add_parser("train", help="train a predictor on a manifest's train split (val for selection)")
     common(t, need_ckpt=False)

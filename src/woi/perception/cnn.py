@@ -46,9 +46,9 @@ class CNNTrainConfig:
 
 
 class FrictionCNN(nn.Module):
-    def __init__(self, cfg: CNNConfig = CNNConfig()):
+    def __init__(self, cfg: CNNConfig | None = None):
         super().__init__()
-        self.cfg = cfg
+        self.cfg = cfg = cfg or CNNConfig()   # a fresh default per model: the config is mutable
         layers: list[nn.Module] = []
         c_in = 3
         for c in cfg.channels:
@@ -139,7 +139,8 @@ def load_split(manifest, split: str, size: int) -> tuple[torch.Tensor, torch.Ten
     rows = manifest.subset(split).rows
     if not rows:
         raise ValueError(f"manifest has no rows in split {split!r}")
-    imgs = np.stack([load_image(manifest.path_of(r), size=(size, size)) for r in tqdm(rows, desc=f"load {split}", leave=False)])
+    imgs = np.stack([load_image(manifest.path_of(r), size=(size, size))
+                     for r in tqdm(rows, desc=f"load {split}", leave=False)])
     mu = torch.tensor([r.mu for r in rows], dtype=torch.float32)
     return torch.from_numpy(imgs), mu, [r.surface for r in rows]
 
@@ -151,9 +152,10 @@ def predict_tensor(model: FrictionCNN, imgs: torch.Tensor, batch: int = 256) -> 
     return torch.cat(out).numpy()
 
 
-def train_cnn(manifest, out_dir: str | Path, cfg: CNNTrainConfig = CNNTrainConfig(),
-              model_cfg: CNNConfig = CNNConfig(), log=print) -> dict:
+def train_cnn(manifest, out_dir: str | Path, cfg: CNNTrainConfig | None = None,
+              model_cfg: CNNConfig | None = None, log=print) -> dict:
     """Train on the manifest's train split, select on val (MAE), save the best to out_dir."""
+    cfg, model_cfg = cfg or CNNTrainConfig(), model_cfg or CNNConfig()
     from tqdm import tqdm
 
     torch.manual_seed(cfg.seed)

@@ -44,7 +44,8 @@ def metrics(pred: np.ndarray, true: np.ndarray, surface: list[str]) -> EvalResul
                 "n": int(sel.sum()), "mu": float(true[sel].mean()), "mean_pred": float(pred[sel].mean()),
                 "mae": float(np.abs(err[sel]).mean()), "rmse": float(np.sqrt((err[sel] ** 2).mean())),
             }
-    return EvalResult(float(np.abs(err).mean()), float(np.sqrt((err**2).mean())), len(err), per, pred, true, list(surface))
+    mae, rmse = float(np.abs(err).mean()), float(np.sqrt((err**2).mean()))
+    return EvalResult(mae, rmse, len(err), per, pred, true, list(surface))
 
 
 def evaluate(predictor, manifest, split: str = "test", batch: int = 64, progress: bool = True) -> EvalResult:

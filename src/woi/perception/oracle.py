@@ -25,10 +25,10 @@ between the surfaces' nominal μ (surfaces sharing one μ are pooled by count); 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -73,7 +73,7 @@ class NoiseModel:
         return path
 
     @classmethod
-    def from_json(cls, path: str | Path = DEFAULT_NOISE_MODEL) -> "NoiseModel":
+    def from_json(cls, path: str | Path = DEFAULT_NOISE_MODEL) -> NoiseModel:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"noise model not found: {path}")

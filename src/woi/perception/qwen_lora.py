@@ -101,12 +101,13 @@ def parse_mu(text: str) -> float:
 class QwenLora:
     """The resident model: tokenizer, image processor, base VLM with LoRA (and head)."""
 
-    def __init__(self, cfg: QwenLoraConfig = QwenLoraConfig(), adapter: str | Path | None = None,
+    def __init__(self, cfg: QwenLoraConfig | None = None, adapter: str | Path | None = None,
                  trainable: bool = False):
         import torch
         from peft import LoraConfig, PeftModel, get_peft_model
         from transformers import AutoImageProcessor, AutoTokenizer, Qwen2_5_VLForConditionalGeneration
 
+        cfg = cfg or QwenLoraConfig()
         if adapter is not None:
             adapter = Path(adapter)
             if not (adapter / "adapter_config.json").is_file():
@@ -186,7 +187,8 @@ class QwenLora:
         with self._autocast():
             # The inner Qwen2_5_VLModel (LoRA layers are injected in place) skips the LM head.
             hs = base.model(input_ids=inputs["input_ids"], attention_mask=inputs["attention_mask"],
-                            pixel_values=inputs["pixel_values"], image_grid_thw=inputs["image_grid_thw"]).last_hidden_state
+                            pixel_values=inputs["pixel_values"],
+                            image_grid_thw=inputs["image_grid_thw"]).last_hidden_state
         last = hs[:, -1].float()  # no padding: every sequence ends at its final prompt token
         return torch.sigmoid(base.mu_head(last)).squeeze(-1)
 
@@ -242,9 +244,10 @@ class QwenLoraPredictor(FrictionPredictor):
                                for i in range(0, len(images), self.batch_size)])
 
 
-def train_qwen_lora(manifest, out_dir: str | Path, cfg: QwenLoraConfig = QwenLoraConfig(),
-                    tcfg: QwenTrainConfig = QwenTrainConfig(), log=print) -> dict:
+def train_qwen_lora(manifest, out_dir: str | Path, cfg: QwenLoraConfig | None = None,
+                    tcfg: QwenTrainConfig | None = None, log=print) -> dict:
     """LoRA fine-tuning on the manifest's train split; the adapter with the best val MAE is saved."""
+    cfg, tcfg = cfg or QwenLoraConfig(), tcfg or QwenTrainConfig()
     import torch
     from tqdm import tqdm
 

@@ -16,8 +16,8 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -127,7 +127,7 @@ class FrictionService:
             # wait out the rest of the period (wakes at once on stop)
             self._stop.wait(max(0.0, self.cfg.period_s - (time.monotonic() - start)))
 
-    def start(self) -> "FrictionService":
+    def start(self) -> FrictionService:
         if self._thread is not None and self._thread.is_alive():
             return self
         self._stop.clear()
@@ -141,7 +141,7 @@ class FrictionService:
             self._thread.join(timeout)
             self._thread = None
 
-    def __enter__(self) -> "FrictionService":
+    def __enter__(self) -> FrictionService:
         return self.start()
 
     def __exit__(self, *exc) -> None:

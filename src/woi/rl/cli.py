@@ -177,7 +177,8 @@ def register(sub) -> None:
     p.add_argument("--set", nargs="+", metavar="PATH=VALUE",
                    help="override config fields, e.g. env.rewards.tracking_sigma=0.5 (kept in the run's checkpoints)")
     p.add_argument("--update-threads", type=int, default=None,
-                   help="torch threads for the PPO update (default 0: all cores; 1 when another process shares the cores)")
+                   help="torch threads for the PPO update "
+                        "(default 0: all cores; 1 when another process shares the cores)")
     p.add_argument("--schedule", default=None,
                    help="replay a schedule of overrides by iteration (woi.rl.schedule), e.g. shipped_woi_cpu: "
                         "the shipped WoI policy's, for budget- and recipe-matched baselines and ablations; "

@@ -274,11 +274,13 @@ class Trainer:
                 self.env_steps += steps
                 self.wall_seconds += t2 - t0
                 row = {
-                    "iteration": self.iteration, "env_steps": self.env_steps, "wall_seconds": round(self.wall_seconds, 2),
+                    "iteration": self.iteration, "env_steps": self.env_steps,
+                    "wall_seconds": round(self.wall_seconds, 2),
                     "mean_reward": sum(finished_rewards) / max(len(finished_rewards), 1),
                     "mean_episode_length": sum(finished_lengths) / max(len(finished_lengths), 1),
                     "steps_per_s": steps / (t2 - t0), "collect_s": t1 - t0, "update_s": t2 - t1,
-                    "learning_rate": alg.learning_rate, "action_std": float(alg.get_policy().output_std.mean().detach()),
+                    "learning_rate": alg.learning_rate,
+                    "action_std": float(alg.get_policy().output_std.mean().detach()),
                     **{f"loss/{k}": v for k, v in losses.items()},
                     **{k: sum(v) / len(v) for k, v in episode_logs.items()},
                 }

@@ -121,17 +121,20 @@ def format_summary(s: dict) -> str:
     lines = [
         f"woi sim — G1 '{s['preset']}' preset, open-loop PD stepping in place",
         f"  envs               {s['envs']}",
-        f"  simulated          {s['sim_seconds']} s per env ({s['control_steps']} control steps of {s['control_dt']} s)",
+        f"  simulated          {s['sim_seconds']} s per env "
+        f"({s['control_steps']} control steps of {s['control_dt']} s)",
         f"  speed              {s['control_steps_per_s']:,} control steps/s ({s['wall_s']} s wall)",
         f"  base height        min {s['base_height_min']} m, mean {s['base_height_mean']} m",
         f"  falls              {s['falls']} (pelvis < {s['fall_height']} m; PD alone cannot balance, "
         f"a policy must), unstable steps {s['unstable_steps']}",
-        f"  foot contact       left {s['contact_share_left']:.0%}, right {s['contact_share_right']:.0%} of control steps",
+        f"  foot contact       left {s['contact_share_left']:.0%}, "
+        f"right {s['contact_share_right']:.0%} of control steps",
         "  per μ (all tiles of an env at one μ):",
         "     μ    envs  falls  contact L/R   stance slip   tiles touched",
     ]
     for r in s["per_mu"]:
-        lines.append(f"    {r['mu']:4.2f}  {r['envs']:4d}  {r['falls']:5d}   {r['contact_left']:4.0%} / {r['contact_right']:4.0%}"
+        lines.append(f"    {r['mu']:4.2f}  {r['envs']:4d}  {r['falls']:5d}   "
+                     f"{r['contact_left']:4.0%} / {r['contact_right']:4.0%}"
                      f"   {r['stance_slip_m_s']:7.4f} m/s   {r['tiles']}")
     return "\n".join(lines)
 
@@ -155,7 +158,8 @@ def register(subparsers) -> None:
     p.add_argument("--preset", default="cpu", help=f"scene preset: {', '.join(sorted(scene.SCENES))} (default cpu)")
     p.add_argument("--envs", type=int, default=64, help="number of envs (default 64)")
     p.add_argument("--seconds", type=float, default=5.0, help="simulated seconds (default 5)")
-    p.add_argument("--mu", type=float, nargs="+", help=f"tile μ values, one per env round-robin (default {PAPER_EVAL_MUS})")
+    p.add_argument("--mu", type=float, nargs="+",
+                   help=f"tile μ values, one per env round-robin (default {PAPER_EVAL_MUS})")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, help="MuJoCo threads (default: all cores)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -114,7 +114,7 @@ class Renderer:
             self._r.close()
             self._r = None
 
-    def __enter__(self) -> "Renderer":
+    def __enter__(self) -> Renderer:
         return self
 
     def __exit__(self, *exc) -> None:
