@@ -227,6 +227,12 @@ def test_result_json_round_trip_keeps_nan():
     assert d["T_trial"] is None and d["scenario"] == "mu=0.3"
     back = ScenarioResult.from_dict(d)
     assert math.isnan(back.T_trial) and back.E_stuck == 100.0
+    no_contact = _batch(np.zeros((1, 10)), foot_contact=np.zeros((1, 10, 2), bool))
+    undefined = evaluate(no_contact, TH).to_dict()          # measured, but no touchdown: NaN
+    assert undefined["T_stance"] is None and math.isnan(ScenarioResult.from_dict(undefined).T_stance)
+    older = {k: v for k, v in d.items() if k != "T_stance"}  # a results file from before T_stance
+    assert ScenarioResult.from_dict(older).T_stance is None
+    assert "T_stance" not in ScenarioResult.from_dict(older).to_dict()
 
 
 def test_contact_from_force_uses_threshold():

@@ -198,6 +198,8 @@ def test_plain_run_trains_its_iterations_and_a_resume_adds_more(tmp_path):
     state = load_checkpoint(run / "checkpoints" / "latest.pt")
     assert state["iteration"] == 3 and state["env_steps"] == 3 * 8 * 4
     assert state["experiment"]["env"]["rewards"]["scales"]["termination"] == -100   # the run's own config
+    with pytest.raises(SystemExit, match="--iterations 0: must be >= 1"):
+        main(common + ["--resume", "--iterations", "0"])
 
 
 def test_schedule_stages_must_end_in_order():

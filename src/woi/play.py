@@ -110,8 +110,8 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def play(args: argparse.Namespace) -> int:
+    # sim2sim imports woi.sim.render (it picks the GL backend) before mujoco
     from woi.deploy.sim2sim import Sim2SimConfig, build_sim2sim  # noqa: PLC0415
-    from woi.sim import render  # noqa: F401, PLC0415 — picks the GL backend before mujoco renders
 
     checkpoint = Path(args.checkpoint)
     if not checkpoint.exists():

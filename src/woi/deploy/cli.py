@@ -38,8 +38,8 @@ def summary_table(rows: list[dict]) -> str:
 def _sim2sim(args: argparse.Namespace) -> int:
     import torch  # noqa: PLC0415
 
+    # sim2sim imports woi.sim.render (it picks the GL backend) before mujoco
     from woi.deploy.sim2sim import Sim2SimConfig, build_sim2sim  # noqa: PLC0415
-    from woi.sim import render  # noqa: F401, PLC0415 — picks the GL backend before mujoco renders
 
     torch.set_num_threads(args.threads)   # batch-1 inference: more threads only add hand-over time
     checkpoint = _checkpoint(args.checkpoint)

@@ -335,8 +335,8 @@ class ScenarioResult:
         return self.n_episodes
 
     def to_dict(self) -> dict:
-        """JSON-ready: NaN becomes None."""
-        out = asdict(self)
+        """JSON-ready: NaN becomes None; a field that was not measured (None) is left out."""
+        out = {k: v for k, v in asdict(self).items() if v is not None}
         return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in out.items()}
 
     @classmethod
@@ -345,8 +345,7 @@ class ScenarioResult:
         unknown = set(data) - names
         if unknown:
             raise ValueError(f"ScenarioResult.from_dict: unknown keys {sorted(unknown)}")
-        optional = {f.name for f in fields(cls) if f.default is None}   # None there: not measured
-        return cls(**{k: (math.nan if v is None and k not in optional else v) for k, v in data.items()})
+        return cls(**{k: (math.nan if v is None else v) for k, v in data.items()})
 
 
 def episode_metrics(batch: EpisodeBatch, thresholds: EvalThresholds) -> EpisodeMetrics:

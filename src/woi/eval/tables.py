@@ -29,7 +29,8 @@ from woi.eval.scenarios import PAPER_SCENARIO_NAMES
 Results = Mapping[str, Mapping[str, ScenarioResult]]
 Section = tuple[str | None, Sequence[str]]
 
-# Decimals as the paper prints them: rates to 0.1 %, slip rates to 0.01 %, times to 0.1 s.
+# Decimals as the paper prints them: rates to 0.1 %, slip rates to 0.01 %, times to 0.1 s;
+# T_stance (ours, ~0.1–0.5 s) to 0.01 s.
 DECIMALS = {"E_surv": 1, "E_succ": 1, "E_stuck": 1, "E_slip": 2, "T_trial": 1, "T_stance": 2}
 SYMBOLS = {"E_surv": "E_surv", "E_succ": "E_succ", "E_stuck": "E_stuck", "E_slip": "E_slip"}
 
@@ -133,8 +134,8 @@ def markdown_table(
     note: str | None = None,
 ) -> str:
     """Methods as rows, scenarios × (E_surv, E_succ, E_stuck, E_slip) as columns, split into blocks
-    of ``block_size`` scenarios like the paper's two halves; then a T_trial table; then the
-    thresholds."""
+    of ``block_size`` scenarios like the paper's two halves; then T_trial and T_stance tables; then
+    the thresholds."""
     rows = table_rows(results, sections, scenarios)
     by_key = {(r["section"], r["method"], r["scenario"]): r for r in rows}
     lines = [f"## {title}", ""]
@@ -183,7 +184,8 @@ def markdown_table(
     if counts:
         lines.append(
             "Ours: " + ("/".join(str(c) for c in counts)) + " episodes per cell; the paper: 1000. "
-            "Rates in %; \"–\": not run; \"n/a\": undefined (no successful run, or no contact)."
+            "Rates in %; \"–\": not run (T_stance: not in results written before it existed); "
+            "\"n/a\": undefined (no successful run, or no contact)."
         )
     truncated = sum(r["n_truncated"] or 0 for r in rows)
     if truncated:

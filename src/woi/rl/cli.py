@@ -75,8 +75,9 @@ def _experiment(args: argparse.Namespace, checkpoint: dict | None, overrides: li
 def _train(args: argparse.Namespace) -> int:
     """Train stage by stage. A `--schedule` (woi.rl.schedule) supplies the stages and says where to
     stop; a plain run is one stage of `--iterations` more with no overrides. Resuming picks up inside
-    the current stage. `--time-limit` bounds the whole call, env construction included, and `--set`
-    applies on top of every stage of this call (give it again when resuming)."""
+    the current stage. `--time-limit` (counted from the call's start) stops training after at least one
+    iteration and starts no new stage once it has passed. `--set` applies on top of every stage of
+    this call (give it again when resuming)."""
     import time  # noqa: PLC0415
 
     from woi.rl.schedule import Stage, overrides_at  # noqa: PLC0415
@@ -84,6 +85,8 @@ def _train(args: argparse.Namespace) -> int:
 
     run_dir = Path(args.run_dir or f"runs/{args.preset}_{args.method}_s{args.seed}")
     latest = run_dir / "checkpoints" / "latest.pt"
+    if args.iterations is not None and args.iterations < 1:
+        raise SystemExit(f"--iterations {args.iterations}: must be >= 1")
     if args.resume and not latest.exists():
         raise SystemExit(f"--resume: no checkpoint at {latest}")
     if not args.resume and latest.exists():
@@ -96,18 +99,12 @@ def _train(args: argparse.Namespace) -> int:
     stages = _schedule_stages(args, run_dir) if args.schedule else None
     deadline = time.time() + args.time_limit * 60 if args.time_limit else None
     checkpoint = _load_latest(args, latest) if args.resume else None
+    start = checkpoint["iteration"] if checkpoint is not None else 0
     if stages is None:
-        more = DEFAULT_ITERATIONS if args.iterations is None else args.iterations
-        stages = (Stage((checkpoint["iteration"] if checkpoint is not None else 0) + more),)
-    while True:
-        if deadline is not None and time.time() >= deadline:
-            print("time limit reached; resume with the same command and --resume")
-            return 0
-        iteration = checkpoint["iteration"] if checkpoint is not None else 0
-        found = overrides_at(stages, iteration)
-        if found is None:
-            print(f"{f'schedule {args.schedule}' if args.schedule else 'run'} complete at iteration {iteration}")
-            return 0
+        stages = (Stage(start + (DEFAULT_ITERATIONS if args.iterations is None else args.iterations)),)
+    iteration = start
+    found = overrides_at(stages, iteration)
+    while found is not None:
         stage, overrides = found
         exp = _experiment(args, checkpoint, overrides + list(args.set or []))
         trainer = Trainer(exp, run_dir, resume=checkpoint is not None, backend=args.backend, checkpoint=checkpoint)
@@ -116,13 +113,22 @@ def _train(args: argparse.Namespace) -> int:
         if args.schedule:
             print(f"schedule {args.schedule}: {stage.note or 'next stage'} "
                   f"({' '.join(stage.overrides) or 'no new overrides'})")
+        # learn() stops at the limit after at least one iteration, agreed across ranks
         left_s = None if deadline is None else max(deadline - time.time(), 0.0)
         trainer.learn(stage.until - trainer.iteration, time_limit_s=left_s)
         trainer.close()
         _print_done(trainer)
         if trainer.iteration < stage.until or trainer.interrupted:   # the checkpoint holds the place
             return 0
-        checkpoint = _load_latest(args, latest)
+        iteration = trainer.iteration
+        found = overrides_at(stages, iteration)
+        if found is not None and deadline is not None and time.time() >= deadline:
+            print("time limit reached before the next stage; resume with the same command and --resume")
+            return 0
+        if found is not None:
+            checkpoint = _load_latest(args, latest)
+    print(f"{f'schedule {args.schedule}' if args.schedule else 'run'} complete at iteration {iteration}")
+    return 0
 
 
 def _schedule_stages(args: argparse.Namespace, run_dir: Path) -> tuple:
