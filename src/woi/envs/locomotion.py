@@ -144,7 +144,8 @@ class LocomotionEnv(VecEnv):
         t = self.episode_length_buf.float() * self.dt
         return torch.remainder(t / self.cfg.observations.gait_period_s, 1.0)
 
-    def _stance(self) -> torch.Tensor:
+    def clock_stance(self) -> torch.Tensor:
+        """(N, 2) bool, left and right: whether the gait clock says stance (the `contact` reward's target)."""
         phase = self._gait_phase()
         legs = torch.stack([phase, torch.remainder(phase + 0.5, 1.0)], dim=1)  # left, right half a cycle apart
         return legs < self.cfg.observations.stance_fraction
@@ -184,7 +185,7 @@ class LocomotionEnv(VecEnv):
         rc = self.cfg.rewards
         return rw.RewardContext(
             commands=self.commands, actions=self.actions, last_actions=self.last_actions,
-            last_joint_vel=self.last_joint_vel, stance=self._stance(), default_joint_pos=self.default_joint_pos,
+            last_joint_vel=self.last_joint_vel, stance=self.clock_stance(), default_joint_pos=self.default_joint_pos,
             soft_joint_limits=self.soft_joint_limits, hip_joint_ids=self.hip_joint_ids, terminated=terminated,
             dt=self.dt, tracking_sigma=rc.tracking_sigma, base_height_target=rc.base_height_target,
             feet_swing_height_target=rc.feet_swing_height_target)
