@@ -19,10 +19,11 @@ import mujoco
 import numpy as np
 import torch
 
-from woi.envs.friction import field_from_segments
 from woi.envs.locomotion import LocomotionEnv
-from woi.eval.config import EvalConfig
-from woi.eval.runner import eval_env_config
+from woi.eval.config import EvalConfig, EvalThresholds
+from woi.eval.metrics import contact_from_force
+from woi.eval.runner import eval_env_config, use_scenario_field
+from woi.eval.scenarios import Scenario
 from woi.rl.policy import load_policy
 
 
@@ -39,10 +40,7 @@ def record(policy, mu: float, envs: int, steps: int, impratio: float | None):
     if impratio is not None:
         for model in env.sim.models:
             model.opt.cone, model.opt.impratio = mujoco.mjtCone.mjCONE_ELLIPTIC, impratio
-    tiles = env.cfg.scene.tiles
-    segments = [(-float("inf"), float("inf"), mu)]
-    env.set_field_sampler(lambda k, xs, gen, step: torch.stack(
-        [field_from_segments(segments, tiles, float(x)) for x in xs]), start_x=(0.0, 0.0))
+    use_scenario_field(env, Scenario.uniform(mu))
     obs = env.reset_all()
     rec = {k: [] for k in ("force", "speed", "pos", "clock", "alive")}
     alive = torch.ones(envs, dtype=torch.bool)
@@ -60,15 +58,15 @@ def record(policy, mu: float, envs: int, steps: int, impratio: float | None):
     return {k: np.stack(v) for k, v in rec.items()}   # (T, N, F) or (T, N)
 
 
-def report(rec: dict, dt: float, skip: int, contact_n: float, slip_mps: float) -> dict:
+def report(rec: dict, dt: float, skip: int, thresholds: EvalThresholds) -> dict:
     alive = rec["alive"][skip:, :, None]
     force, speed, pos, clock = (rec[k][skip:] for k in ("force", "speed", "pos", "clock"))
-    contact = (force > contact_n) & alive
+    contact = contact_from_force(force, thresholds) & alive
     considered = np.broadcast_to(alive, contact.shape)
     stance_len, swing_len, net, path = [], [], [], []
     for e in range(contact.shape[1]):
+        steps_alive = int(alive[:, e, 0].sum())            # alive steps come first: stop at the fall
         for f in range(contact.shape[2]):
-            steps_alive = int(alive[:, e, 0].sum())        # alive steps come first: stop at the fall
             c = contact[:steps_alive, e, f]
             starts, lengths = runs_of(c)
             stance_len += list(lengths)
@@ -85,7 +83,7 @@ def report(rec: dict, dt: float, skip: int, contact_n: float, slip_mps: float) -
 
     return {
         "contact_share": float(contact.sum() / considered.sum()),
-        "E_slip_%": float(100 * (contact & (speed > slip_mps)).sum() / max(contact.sum(), 1)),
+        "E_slip_%": float(100 * (contact & (speed > thresholds.slip_speed_mps)).sum() / max(contact.sum(), 1)),
         "clock_agreement": float(((contact == clock) & considered).sum() / considered.sum()),
         "contact_when_clock_stance": float((contact & clock).sum() / max((clock & considered).sum(), 1)),
         "contact_when_clock_swing": float((contact & ~clock).sum() / max((~clock & considered).sum(), 1)),
@@ -124,8 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                           "stance_fraction": policy.exp.env.observations.stance_fraction}}
     for mu in args.mu:
         rec = record(policy, mu, args.envs, args.steps, args.impratio)
-        out[f"mu={mu}"] = report(rec, policy.exp.env.scene.control_dt, args.skip,
-                                   th.contact_force_n, th.slip_speed_mps)
+        out[f"mu={mu}"] = report(rec, policy.exp.env.scene.control_dt, args.skip, th)
     print(json.dumps(out, indent=1))
     return 0
 

@@ -67,19 +67,24 @@ def _check_preset(policy: LoadedPolicy, cfg: EvalConfig) -> None:
         raise ValueError(f"the policy runs at dt {dt} s but the evaluation expects {cfg.thresholds.dt} s")
 
 
+def use_scenario_field(env: LocomotionEnv, scenario: Scenario) -> None:
+    """Every reset of `env` lays out `scenario`'s friction field from the robot's start at x = 0
+    (instead of the training draw); `env.set_field_sampler(None)` restores the draw."""
+    segments, tiles = scenario.friction_segments(), env.cfg.scene.tiles
+
+    def sampler(k, start_x, gen, step):
+        return torch.stack([field_from_segments(segments, tiles, float(x)) for x in start_x])
+
+    env.set_field_sampler(sampler, start_x=(0.0, 0.0))
+
+
 def run_scenario(env: LocomotionEnv, policy: LoadedPolicy, scenario: Scenario, episodes: int,
                  cfg: EvalConfig, progress: tqdm | None = None) -> ScenarioRun:
-    segments = scenario.friction_segments()
-    tiles = env.cfg.scene.tiles
     parts, speeds, trace = [], [], {}
     done_episodes = 0
     while done_episodes < episodes:
         n = min(env.num_envs, episodes - done_episodes)
-
-        def sampler(k, start_x, gen, step, _segments=segments):
-            return torch.stack([field_from_segments(_segments, tiles, float(x)) for x in start_x])
-
-        env.set_field_sampler(sampler, start_x=(0.0, 0.0))
+        use_scenario_field(env, scenario)
         obs = env.reset_all()
         recorder = EpisodeRecorder(cfg.thresholds, start_pos=env.start_pos[:n])
         alive = torch.ones(env.num_envs, dtype=torch.bool)
