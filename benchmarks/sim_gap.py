@@ -58,14 +58,6 @@ def main(argv: list[str] | None = None) -> int:
     shared = [backend.models[0]] * n
     nstate, nsens = snap.state.shape[1], backend.base_model.nsensordata
 
-    def long_call(models):
-        control = np.ascontiguousarray(np.repeat(snap.controls, dec, axis=1))
-        out_state, out_sens = np.zeros((n, k * dec, nstate)), np.zeros((n, k * dec, nsens))
-        start = time.perf_counter()
-        pool.rollout(models, datas, snap.state.copy(), control, skip_checks=True, nstep=k * dec,
-                     state=out_state, sensordata=out_sens)
-        return n * k / (time.perf_counter() - start)
-
     def per_step(models, chunk_size=None):
         state = snap.state.copy()
         out_state, out_sens = np.zeros((n, dec, nstate)), np.zeros((n, dec, nsens))
@@ -80,8 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         return n * k / (time.perf_counter() - start)
 
     ways = {
-        "A_long_call": lambda: long_call(backend.models),
-        "A1_long_call_shared_model": lambda: long_call(shared),
+        "A_long_call": lambda: st.run_limit(backend, snap, pool)[0],
+        "A1_long_call_shared_model": lambda: st.run_limit(backend, snap, pool, models=shared)[0],
         "B_per_step": lambda: per_step(backend.models),
         "B1_per_step_shared_model": lambda: per_step(shared),
         "B2_per_step_backend_chunk": lambda: per_step(backend.models, backend.chunk_size),

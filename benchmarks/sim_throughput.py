@@ -107,16 +107,16 @@ def contacts_per_env(backend: MujocoCpuBackend, snap: Snapshot, sample: int = 32
 
 
 # ---------------------------------------------------------------- the three ways of stepping
-def run_limit(backend: MujocoCpuBackend, snap: Snapshot, pool: mujoco.rollout.Rollout):
-    """(a) one rollout call over the whole window."""
+def run_limit(backend: MujocoCpuBackend, snap: Snapshot, pool: mujoco.rollout.Rollout, models=None):
+    """(a) one rollout call over the whole window (on the backend's per-env models unless `models`)."""
     dec = backend.cfg.decimation
     n, k, nu = snap.controls.shape
     control = np.ascontiguousarray(np.repeat(snap.controls, dec, axis=1))
     out_state = np.zeros((n, k * dec, snap.state.shape[1]))
     out_sens = np.zeros((n, k * dec, backend.base_model.nsensordata))
     start, cpu0 = time.perf_counter(), time.process_time()
-    pool.rollout(backend.models, backend.datas, snap.state.copy(), control, skip_checks=True,
-                 nstep=k * dec, state=out_state, sensordata=out_sens)
+    pool.rollout(backend.models if models is None else models, backend.datas, snap.state.copy(), control,
+                 skip_checks=True, nstep=k * dec, state=out_state, sensordata=out_sens)
     elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu0
     return n * k / elapsed, out_state[:, -1], n * k / cpu
 
