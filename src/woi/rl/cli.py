@@ -103,8 +103,7 @@ def _train(args: argparse.Namespace) -> int:
     if stages is None:
         stages = (Stage(start + (DEFAULT_ITERATIONS if args.iterations is None else args.iterations)),)
     iteration = start
-    found = overrides_at(stages, iteration)
-    while found is not None:
+    while (found := overrides_at(stages, iteration)) is not None:
         stage, overrides = found
         exp = _experiment(args, checkpoint, overrides + list(args.set or []))
         trainer = Trainer(exp, run_dir, resume=checkpoint is not None, backend=args.backend, checkpoint=checkpoint)
@@ -121,12 +120,12 @@ def _train(args: argparse.Namespace) -> int:
         if trainer.iteration < stage.until or trainer.interrupted:   # the checkpoint holds the place
             return 0
         iteration = trainer.iteration
-        found = overrides_at(stages, iteration)
-        if found is not None and deadline is not None and time.time() >= deadline:
+        if iteration >= stages[-1].until:   # the last stage is done
+            break
+        if deadline is not None and time.time() >= deadline:
             print("time limit reached before the next stage; resume with the same command and --resume")
             return 0
-        if found is not None:
-            checkpoint = _load_latest(args, latest)
+        checkpoint = _load_latest(args, latest)
     print(f"{f'schedule {args.schedule}' if args.schedule else 'run'} complete at iteration {iteration}")
     return 0
 
