@@ -159,6 +159,16 @@ def test_feet_swing_height_zero_at_target_and_ignores_stance_feet():
     torch.testing.assert_close(r, torch.tensor([0.0, 0.08 ** 2, 0.0]), atol=1e-7, rtol=0)
 
 
+def test_feet_clearance_costs_moving_feet_away_from_the_swing_height_only():
+    pos, vel = torch.zeros(4, 2, 3), torch.zeros(4, 2, 3)
+    pos[0, 0, 2] = 0.0                                  # planted, still foot: free
+    pos[1, 0, 2], vel[1, 0] = 0.08, torch.tensor([2.0, 0.0, 0.0])   # swinging at the target height: free
+    pos[2, 0, 2], vel[2, 0] = 0.02, torch.tensor([2.0, 0.0, 0.0])   # a low, fast tap: 0.06 m × 2 m/s
+    pos[3, 0, 2], vel[3, 0] = 0.0, torch.tensor([0.0, 0.15, 0.5])   # a sliding stance foot: 0.08 × 0.15
+    r = rw.feet_clearance(state(4, foot_pos=pos, foot_vel=vel), context(4))
+    torch.testing.assert_close(r, torch.tensor([0.0, 0.0, 0.12, 0.012]), atol=1e-6, rtol=0)
+
+
 def test_contact_counts_legs_whose_contact_matches_the_gait_clock():
     stance = torch.tensor([[True, False]] * 4)
     contact = torch.tensor([[True, False], [True, True], [False, False], [False, True]])
@@ -231,6 +241,7 @@ def test_scaled_term_prefers_the_good_state(name):
 
 def test_every_default_term_exists_and_has_a_sign_check():
     assert set(DEFAULT_REWARD_SCALES) <= set(rw.TERMS)
+    assert set(rw.TERMS) - set(DEFAULT_REWARD_SCALES) == {"feet_clearance"}   # opt-in, off by default
     assert set(DEFAULT_REWARD_SCALES) - {"alive", "termination"} == set(GOOD_BAD)
     assert DEFAULT_REWARD_SCALES["alive"] > 0 and DEFAULT_REWARD_SCALES["termination"] <= 0
     assert DEFAULT_REWARD_SCALES["feet_slip"] < 0

@@ -222,3 +222,15 @@ def test_shipped_schedule_ends_at_the_shipped_iteration():
             node = node[part]
         assert str(node) == value or node == float(value), (path, node, value)
     assert overrides_at(SHIPPED_WOI_CPU, shipped["iteration"]) is None
+
+
+def test_set_switches_on_an_opt_in_reward_term_but_refuses_unknown_keys():
+    from woi.configs.presets import experiment
+    from woi.rl.cli import apply_overrides
+
+    exp = experiment("cpu", "woi")
+    assert "feet_clearance" not in exp.env.rewards.scales
+    apply_overrides(exp, ["env.rewards.scales.feet_clearance=-1.5"])
+    assert exp.env.rewards.scales["feet_clearance"] == -1.5
+    with pytest.raises(SystemExit, match="no key 'feet_clearence'"):
+        apply_overrides(exp, ["env.rewards.scales.feet_clearence=-1.5"])

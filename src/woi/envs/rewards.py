@@ -2,8 +2,9 @@
 
 Scales (in EnvConfig.rewards.scales, per second, multiplied by the control dt) follow unitree_rl_gym's
 G1 set, plus a torque penalty (the CPU probe) and a friction-adaptive foot-slip term (mjlab's foot_slip
-on the tangential speed of feet in contact). Positive functions are rewards, the sign of the scale
-makes a term a penalty.
+on the tangential speed of feet in contact). `feet_clearance` (mjlab) is off by default (scale 0, not in
+the defaults); gait-shaping runs switch it on with `--set env.rewards.scales.feet_clearance=...`.
+Positive functions are rewards, the sign of the scale makes a term a penalty.
 """
 
 from __future__ import annotations
@@ -99,6 +100,13 @@ def feet_swing_height(s: SimState, r: RewardContext) -> torch.Tensor:
     return ((s.foot_pos[..., 2] - r.feet_swing_height_target).square() * swing.float()).sum(dim=1)
 
 
+def feet_clearance(s: SimState, r: RewardContext) -> torch.Tensor:
+    """mjlab's foot_clearance: a foot that moves sideways should be at the swing height, so shuffling and
+    low fast taps cost (|height − target| weighted by the foot's xy speed); a planted, still foot is free."""
+    height_error = (s.foot_pos[..., 2] - r.feet_swing_height_target).abs()
+    return (height_error * s.foot_vel[..., :2].norm(dim=-1)).sum(dim=1)
+
+
 def contact(s: SimState, r: RewardContext) -> torch.Tensor:
     """Feet touching the ground when the gait clock says stance, and lifted in swing."""
     return (s.foot_contact == r.stance).float().sum(dim=1)
@@ -119,5 +127,5 @@ def termination(s: SimState, r: RewardContext) -> torch.Tensor:
 
 TERMS = {f.__name__: f for f in (
     tracking_lin_vel, tracking_ang_vel, lin_vel_z, ang_vel_xy, orientation, base_height, dof_acc,
-    dof_vel, action_rate, dof_pos_limits, alive, hip_pos, contact_no_vel, feet_swing_height, contact,
-    torques, feet_slip, termination)}
+    dof_vel, action_rate, dof_pos_limits, alive, hip_pos, contact_no_vel, feet_swing_height, feet_clearance,
+    contact, torques, feet_slip, termination)}

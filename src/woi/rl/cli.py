@@ -15,6 +15,7 @@ SCHEDULE_MARKER = "schedule.json"   # in a run dir: the --schedule it follows, c
 def apply_overrides(exp, assignments: list[str]) -> None:
     """`--set env.rewards.tracking_sigma=0.5 env.rewards.scales.tracking_lin_vel=1.5`: change config
     fields by dotted path (values parsed as JSON, else taken as strings). Errors name the bad path."""
+    from woi.envs import rewards as reward_terms  # noqa: PLC0415 — torch; keeps `woi --help` fast
     for item in assignments:
         if "=" not in item:
             raise SystemExit(f"--set {item!r}: expected PATH=VALUE")
@@ -31,8 +32,10 @@ def apply_overrides(exp, assignments: list[str]) -> None:
                 raise SystemExit(f"--set {path}: no field {part!r}")
         last = parts[-1]
         if isinstance(obj, dict):
-            if last not in obj:
-                raise SystemExit(f"--set {path}: no key {last!r}; keys: {sorted(obj)}")
+            # Reward scales may switch on an opt-in term that the defaults leave out (feet_clearance).
+            known = set(obj) | (set(reward_terms.TERMS) if parts[-2:-1] == ["scales"] else set())
+            if last not in known:
+                raise SystemExit(f"--set {path}: no key {last!r}; keys: {sorted(known)}")
             obj[last] = value
             continue
         if not hasattr(obj, last):
