@@ -60,6 +60,23 @@ def test_runner_evaluates_each_scenario(checkpoint):
     assert not math.isnan(trace["mu_est"][0])                # WoI has an estimator
 
 
+def test_progress_bar_counts_whole_episodes(checkpoint):
+    import io
+
+    from tqdm import tqdm
+
+    from woi.envs.locomotion import LocomotionEnv
+    from woi.eval.runner import run_scenario
+
+    policy = load_policy(checkpoint)
+    cfg = EvalConfig(episodes=3, scenarios=("mu=1.0",), thresholds=SHORT)
+    env = LocomotionEnv(eval_env_config(policy.exp.env, cfg, 2))
+    with tqdm(total=3, file=io.StringIO()) as bar:   # 2 + 1 episodes in steps of 2/40 and 1/40
+        run_scenario(env, policy, Scenario.uniform(1.0), 3, cfg, bar)
+        assert bar.n == 3          # summed fractions alone end at 2.9999999999999973
+    env.close()
+
+
 def test_bad_scenarios_fail_before_simulation():
     with pytest.raises((ScenarioError, EvalConfigError), match="mu=3|3"):
         EvalConfig(scenarios=("mu=3",))

@@ -89,7 +89,8 @@ def run_scenario(env: LocomotionEnv, policy: LoadedPolicy, scenario: Scenario, e
         recorder = EpisodeRecorder(cfg.thresholds, start_pos=env.start_pos[:n])
         alive = torch.ones(env.num_envs, dtype=torch.bool)
         mu_trace = {"mu_contact": [], "mu_est": [], "mu_pred": []}
-        for _ in range(cfg.thresholds.episode_steps):
+        episodes_before = progress.n if progress is not None else 0
+        for t in range(cfg.thresholds.episode_steps):
             actions = policy.act(obs)
             mu_est = policy.estimate_friction(obs[:1])   # the trace follows env 0 only
             obs, _, dones, _ = env.step(actions)
@@ -104,6 +105,9 @@ def run_scenario(env: LocomotionEnv, policy: LoadedPolicy, scenario: Scenario, e
             alive &= ~dones
             if progress is not None:
                 progress.update(n / cfg.thresholds.episode_steps)
+                if t == cfg.thresholds.episode_steps - 1:   # land on the whole count: summed fractions drift past the total
+                    progress.n = episodes_before + n
+                    progress.update(0)
         batch = recorder.batch()
         parts.append(episode_metrics(batch, cfg.thresholds))
         speeds.append(contact_foot_speed(batch, cfg.thresholds))
