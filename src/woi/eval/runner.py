@@ -105,7 +105,7 @@ def run_scenario(env: LocomotionEnv, policy: LoadedPolicy, scenario: Scenario, e
             alive &= ~dones
             if progress is not None:
                 progress.update(n / cfg.thresholds.episode_steps)
-                if t == cfg.thresholds.episode_steps - 1:   # land on the whole count: summed fractions drift past the total
+                if t == cfg.thresholds.episode_steps - 1:   # a whole count: summed fractions drift past the total
                     progress.n = episodes_before + n
                     progress.update(0)
         batch = recorder.batch()
