@@ -186,7 +186,8 @@ def register(sub) -> None:
                    help="override config fields, e.g. env.rewards.tracking_sigma=0.5 (kept in the run's checkpoints)")
     p.add_argument("--update-threads", type=int, default=None,
                    help="torch threads for the PPO update "
-                        "(default 0: all cores; 1 when another process shares the cores)")
+                        "(default 0: all cores; 1 when another process shares the cores, "
+                        "with --set env.nthread=1 for its physics too)")
     p.add_argument("--schedule", default=None,
                    help="replay a schedule of overrides by iteration (woi.rl.schedule), e.g. shipped_woi_cpu: "
                         "the shipped WoI policy's, for budget- and recipe-matched baselines and ablations; "
