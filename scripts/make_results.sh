@@ -3,15 +3,17 @@
 # the baselines/ablations trained so far): the paper's scenario suite (Table 2/3-style tables in
 # Markdown/CSV/JSON with the paper's numbers beside ours, Fig. 3–5-style plots) and the training curve.
 #   EPISODES=1000 bash scripts/make_results.sh      # the paper's 1000 episodes (default 100)
+#   EPISODES=1000 OUT=results/episodes_1000 CKPTS=src/woi/checkpoints/cpu_woi.pt bash scripts/make_results.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 EPISODES=${EPISODES:-100}
 CKPTS=${CKPTS:-$(ls src/woi/checkpoints/cpu_*.pt)}
-mkdir -p results
+OUT=${OUT:-results}   # the tables and plots; e.g. results/episodes_1000 for a 1000-episode run of some methods
+mkdir -p "$OUT" results
 # shellcheck disable=SC2086
-woi eval $CKPTS --episodes "$EPISODES" --scenarios paper --num-envs 100 --out results
-python -m woi.rl.curve src/woi/checkpoints/cpu_woi.pt results/training_curve.png
-for ck in $CKPTS; do   # one training curve per other method: results/training_curve_<method>.png
+woi eval $CKPTS --episodes "$EPISODES" --scenarios paper --num-envs 100 --out "$OUT"
+for ck in $CKPTS; do   # training curves (always in results/): training_curve.png (WoI), training_curve_<method>.png
   m=$(basename "$ck" .pt); m=${m#cpu_}
-  [ "$m" = woi ] || python -m woi.rl.curve "$ck" "results/training_curve_$m.png"
+  if [ "$m" = woi ]; then png=results/training_curve.png; else png="results/training_curve_$m.png"; fi
+  python -m woi.rl.curve "$ck" "$png"
 done
