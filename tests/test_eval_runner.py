@@ -1,16 +1,19 @@
 """The evaluation runner on the real env with a (untrained) policy checkpoint: protocol, μ fields, and
 bad input rejected before any simulation."""
 
+import io
 import math
 
 import pytest
 import torch
+from tqdm import tqdm
 
 from woi.cli import main as woi_main
 from woi.configs.presets import experiment
 from woi.envs.friction import field_from_segments, tile_centres
+from woi.envs.locomotion import LocomotionEnv
 from woi.eval.config import EvalConfig, EvalConfigError, EvalThresholds
-from woi.eval.runner import eval_env_config, evaluate_policy
+from woi.eval.runner import eval_env_config, evaluate_policy, run_scenario
 from woi.eval.scenarios import Scenario, ScenarioError
 from woi.rl.policy import load_policy
 from woi.rl.trainer import Trainer
@@ -61,13 +64,6 @@ def test_runner_evaluates_each_scenario(checkpoint):
 
 
 def test_progress_bar_counts_whole_episodes(checkpoint):
-    import io
-
-    from tqdm import tqdm
-
-    from woi.envs.locomotion import LocomotionEnv
-    from woi.eval.runner import run_scenario
-
     policy = load_policy(checkpoint)
     cfg = EvalConfig(episodes=3, scenarios=("mu=1.0",), thresholds=SHORT)
     env = LocomotionEnv(eval_env_config(policy.exp.env, cfg, 2))
