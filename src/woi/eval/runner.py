@@ -82,9 +82,9 @@ def run_scenario(env: LocomotionEnv, policy: LoadedPolicy, scenario: Scenario, e
                  cfg: EvalConfig, progress: tqdm | None = None) -> ScenarioRun:
     parts, speeds, trace = [], [], {}
     done_episodes = 0
+    use_scenario_field(env, scenario)   # the same field for every batch
     while done_episodes < episodes:
         n = min(env.num_envs, episodes - done_episodes)
-        use_scenario_field(env, scenario)
         obs = env.reset_all()
         recorder = EpisodeRecorder(cfg.thresholds, start_pos=env.start_pos[:n])
         alive = torch.ones(env.num_envs, dtype=torch.bool)
