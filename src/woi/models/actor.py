@@ -101,6 +101,14 @@ class WoIActor(MLPModel):
     def auxiliary_parameters(self) -> list[nn.Parameter]:
         return list(self.estimator.parameters()) if self.use_estimator else []
 
+    def auxiliary_inputs(self) -> tuple[str, ...]:
+        """The observation groups `auxiliary_loss` reads."""
+        return ("estimator", "mu_contact") if self.use_estimator else ()
+
+    def detached_inputs(self) -> tuple[str, ...]:
+        """The groups only the detached features read (the PPO epochs skip them when those are cached)."""
+        return ("estimator",) if self.use_estimator else ()
+
     def auxiliary_loss(self, obs: TensorDict) -> tuple[torch.Tensor, dict[str, float]] | None:
         if not self.use_estimator:
             return None
@@ -174,6 +182,12 @@ class DWLActor(MLPModel):
 
     def auxiliary_parameters(self):
         return list(self.world_encoder.parameters()) + list(self.world_decoder.parameters())
+
+    def auxiliary_inputs(self):
+        return ("history", "privileged")
+
+    def detached_inputs(self):
+        return ("history",)
 
     def auxiliary_loss(self, obs):
         loss = (self.world_decoder(self.encode(obs)) - obs["privileged"]).square().mean()
