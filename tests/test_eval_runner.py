@@ -4,6 +4,7 @@ bad input rejected before any simulation."""
 import io
 import math
 
+import numpy as np
 import pytest
 import torch
 from tqdm import tqdm
@@ -61,6 +62,17 @@ def test_runner_evaluates_each_scenario(checkpoint):
     trace = runs["1.0->0.1@0.3"].trace
     assert trace["mu_contact"][0] == pytest.approx(1.0)      # starts on μ = 1.0
     assert not math.isnan(trace["mu_est"][0])                # WoI has an estimator
+
+
+def test_results_do_not_depend_on_the_physics_threads(checkpoint):
+    policy = load_policy(checkpoint)
+    policy.exp.env.nthread = 1                  # as trained beside another run: evaluation ignores it
+    assert eval_env_config(policy.exp.env, EvalConfig(episodes=2), 2).nthread is None
+    cfg = EvalConfig(episodes=3, scenarios=("1.0->0.1@0.3",), thresholds=SHORT)
+    runs = [evaluate_policy(policy, cfg, num_envs=3, show_progress=False, nthread=n)["1.0->0.1@0.3"]
+            for n in (1, 2)]
+    assert runs[0].metrics.summarize("x") == runs[1].metrics.summarize("x")
+    np.testing.assert_array_equal(runs[0].foot_speed, runs[1].foot_speed)   # NaN (no contact) equals NaN
 
 
 def test_progress_bar_counts_whole_episodes(checkpoint):

@@ -31,7 +31,7 @@ def _eval(args: argparse.Namespace) -> int:
     for policy, path in zip(policies, args.checkpoints):
         method = policy.exp.method
         key = canonical_method(method) or method
-        runs = evaluate_policy(policy, cfg, num_envs=args.num_envs)
+        runs = evaluate_policy(policy, cfg, num_envs=args.num_envs, nthread=args.threads)
         results = {key: {name: run.metrics.summarize(name) for name, run in runs.items()}}
         meta = {"checkpoint": str(path), "preset": policy.exp.preset, "method": method,
                 "env_steps": policy.checkpoint.get("env_steps"), "iteration": policy.checkpoint.get("iteration"),
@@ -73,12 +73,22 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--threads must be >= 1, got {value}")
+    return value
+
+
 def register(sub) -> None:
     p = sub.add_parser("eval", help="the paper's scenario suite → Table 2/3-style tables and plots")
     p.add_argument("checkpoints", nargs="*", default=[str(SHIPPED_POLICY)],
                    help=f"checkpoint files or run directories (default: the shipped {SHIPPED_POLICY.name})")
     p.add_argument("--out", default="results", help="output folder (results_*.json there are merged)")
     p.add_argument("--num-envs", type=int, default=100, help="episodes simulated in parallel")
+    p.add_argument("--threads", type=_positive_int, default=None,
+                   help="MuJoCo threads (default: all cores; 1 beside a training run). The results do not "
+                        "depend on it")
     p.add_argument("--preset", choices=("cpu", "paper"), default=None,
                    help="refuse checkpoints of another preset")
     EvalConfig.add_arguments(p)

@@ -38,9 +38,12 @@ EVAL_DOMAIN_RAND = DomainRandConfig(added_base_mass=(0.0, 0.0), base_com_shift=0
                                     init_base_vel=0.1, enabled=True)
 
 
-def eval_env_config(train_env: EnvConfig, cfg: EvalConfig, num_envs: int) -> EnvConfig:
-    """The training env config turned into the evaluation protocol."""
+def eval_env_config(train_env: EnvConfig, cfg: EvalConfig, num_envs: int, nthread: int | None = None) -> EnvConfig:
+    """The training env config turned into the evaluation protocol. `nthread`: MuJoCo's threads (None: all
+    cores, whatever the training ran with); each env is stepped whole by one thread, so the results do
+    not depend on it."""
     env = copy.deepcopy(train_env)
+    env.nthread = nthread
     vx, vy, wz = cfg.command
     env.num_envs = num_envs
     env.commands = CommandConfig(lin_vel_x=(vx, vx), lin_vel_y=(vy, vy), ang_vel_z=(wz, wz), heading=(0.0, 0.0),
@@ -119,11 +122,11 @@ def run_scenario(env: LocomotionEnv, policy: LoadedPolicy, scenario: Scenario, e
 
 
 def evaluate_policy(policy: LoadedPolicy, cfg: EvalConfig, num_envs: int = 100,
-                    show_progress: bool = True) -> dict[str, ScenarioRun]:
+                    show_progress: bool = True, nthread: int | None = None) -> dict[str, ScenarioRun]:
     """Every scenario of `cfg` on `cfg.episodes` episodes; returns runs by scenario name."""
     _check_preset(policy, cfg)
     scenarios = cfg.resolved_scenarios()
-    env = LocomotionEnv(eval_env_config(policy.exp.env, cfg, min(num_envs, cfg.episodes)))
+    env = LocomotionEnv(eval_env_config(policy.exp.env, cfg, min(num_envs, cfg.episodes), nthread))
     runs: dict[str, ScenarioRun] = {}
     with tqdm(total=cfg.episodes * len(scenarios), unit="ep", disable=not show_progress,
               desc=f"eval {policy.exp.method}",
