@@ -41,11 +41,12 @@ def selection_score(results: dict[str, ScenarioResult]) -> float:
     return sum((r.E_succ + r.E_surv) / 2 for r in results.values()) / len(results)
 
 
-def score_policy(policy, cfg: SelectionConfig = SelectionConfig(),
-                 show_progress: bool = False) -> tuple[float, dict[str, ScenarioResult]]:
-    """Score a LoadedPolicy: (selection score, results by scenario)."""
+def score_policy(policy, cfg: SelectionConfig = SelectionConfig(), show_progress: bool = False,
+                 nthread: int | None = None) -> tuple[float, dict[str, ScenarioResult]]:
+    """Score a LoadedPolicy: (selection score, results by scenario). `nthread`: MuJoCo's threads."""
     from woi.eval.runner import evaluate_policy  # noqa: PLC0415 — heavy (the env)
-    runs = evaluate_policy(policy, cfg.eval_config(), num_envs=cfg.episodes, show_progress=show_progress)
+    runs = evaluate_policy(policy, cfg.eval_config(), num_envs=cfg.episodes, show_progress=show_progress,
+                           nthread=nthread)
     results = {name: run.metrics.summarize(name) for name, run in runs.items()}
     return selection_score(results), results
 

@@ -194,7 +194,8 @@ class Trainer:
         self.alg.eval_mode()       # forward only: nothing of the policy changes
         try:
             with torch.inference_mode(), torch_threads(1):
-                score, results = score_policy(policy, SelectionConfig(episodes=tc.eval_episodes))
+                score, results = score_policy(policy, SelectionConfig(episodes=tc.eval_episodes),
+                                              nthread=self.exp.env.nthread)   # the training's threads
         finally:
             self.alg.train_mode()
         if self.writer is not None:
