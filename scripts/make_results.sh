@@ -9,9 +9,11 @@ cd "$(dirname "$0")/.."
 EPISODES=${EPISODES:-100}
 CKPTS=${CKPTS:-$(ls src/woi/checkpoints/cpu_*.pt)}
 OUT=${OUT:-results}   # the tables and plots; e.g. results/episodes_1000 for a 1000-episode run of some methods
+THREADS=${THREADS:-}   # MuJoCo threads (default all cores; THREADS=1 beside a training run)
+NUM_ENVS=${NUM_ENVS:-100}   # episodes simulated at once; the draw of each episode depends on it
 mkdir -p "$OUT" results
 # shellcheck disable=SC2086
-woi eval $CKPTS --episodes "$EPISODES" --scenarios paper --num-envs 100 --out "$OUT"
+woi eval $CKPTS --episodes "$EPISODES" --scenarios paper --num-envs "$NUM_ENVS" --out "$OUT" ${THREADS:+--threads "$THREADS"}
 for ck in $CKPTS; do   # training curves (always in results/): training_curve.png (WoI), training_curve_<method>.png
   m=$(basename "$ck" .pt); m=${m#cpu_}
   if [ "$m" = woi ]; then png=results/training_curve.png; else png="results/training_curve_$m.png"; fi

@@ -35,7 +35,7 @@ def _eval(args: argparse.Namespace) -> int:
         results = {key: {name: run.metrics.summarize(name) for name, run in runs.items()}}
         meta = {"checkpoint": str(path), "preset": policy.exp.preset, "method": method,
                 "env_steps": policy.checkpoint.get("env_steps"), "iteration": policy.checkpoint.get("iteration"),
-                "eval": cfg.to_dict()}
+                "eval": cfg.to_dict(), "num_envs": args.num_envs}   # the draw of each episode depends on it
         tables.save_results(out / f"results_{key}.json", results, meta)
         plots.save_speed_bands(_speed_bands_path(out, key),
                                {name: plots.speed_bands(run.foot_speed) for name, run in runs.items()})
