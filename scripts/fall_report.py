@@ -69,7 +69,7 @@ def record(policy, scenario: str, episodes: int, nthread: int | None) -> tuple[d
 def report(rec: dict, fall: np.ndarray, dt: float, skip: int) -> dict:
     steps = next(iter(rec.values())).shape[0]
     fallen = np.flatnonzero(fall >= 0)
-    late = fall[fallen][fall[fallen] >= skip]
+    late = np.flatnonzero(fall >= skip)          # the falls the means look at
     out = {"episodes": int(fall.size), "falls": int(fallen.size),
            "fall_time_s_quantiles_10_50_90": (np.percentile(fall[fallen], [10, 50, 90]) * dt).round(2).tolist()
            if fallen.size else None,
@@ -77,7 +77,7 @@ def report(rec: dict, fall: np.ndarray, dt: float, skip: int) -> dict:
     before = {}
     for lead in LEADS_S:
         k = int(round(lead / dt))
-        idx = np.flatnonzero((fall >= skip) & (fall - k >= 0))
+        idx = late[fall[late] >= k]
         before[f"{lead:g}s"] = {s: float(np.nanmean(rec[s][fall[idx] - k, idx])) if idx.size else None
                                 for s in SIGNALS}
     out["fallers_before_the_fall"] = before
@@ -85,8 +85,7 @@ def report(rec: dict, fall: np.ndarray, dt: float, skip: int) -> dict:
     out["survivors"] = ({s: float(np.nanmean(rec[s][skip:, survivors])) for s in SIGNALS}
                         if survivors.any() else None)
     if late.size:
-        last = np.flatnonzero(fall >= skip)
-        roll, pitch = rec["abs_roll_rad"][fall[last], last], rec["abs_pitch_rad"][fall[last], last]
+        roll, pitch = rec["abs_roll_rad"][fall[late], late], rec["abs_pitch_rad"][fall[late], late]
         out["last_step_tilt"] = {"roll_dominant": int((roll > pitch).sum()),
                                  "pitch_dominant": int((roll <= pitch).sum())}
     return out

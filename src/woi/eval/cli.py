@@ -73,7 +73,7 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
+def _thread_count(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"--threads must be >= 1, got {value}")
@@ -86,7 +86,7 @@ def register(sub) -> None:
                    help=f"checkpoint files or run directories (default: the shipped {SHIPPED_POLICY.name})")
     p.add_argument("--out", default="results", help="output folder (results_*.json there are merged)")
     p.add_argument("--num-envs", type=int, default=100, help="episodes simulated in parallel")
-    p.add_argument("--threads", type=_positive_int, default=None,
+    p.add_argument("--threads", type=_thread_count, default=None,
                    help="MuJoCo threads (default: all cores; 1 beside a training run). The results do not "
                         "depend on it")
     p.add_argument("--preset", choices=("cpu", "paper"), default=None,
