@@ -234,3 +234,30 @@ def test_set_switches_on_an_opt_in_reward_term_but_refuses_unknown_keys():
     assert exp.env.rewards.scales["feet_clearance"] == -1.5
     with pytest.raises(SystemExit, match="no key 'feet_clearence'"):
         apply_overrides(exp, ["env.rewards.scales.feet_clearence=-1.5"])
+
+
+def test_reseed_branches_a_resumed_run_repeatably(tmp_path):
+    import shutil
+
+    from woi.cli import main
+
+    base = tmp_path / "base"
+    common = ["train", "--num-envs", "8", "--steps-per-env", "4", "--save-interval", "1"]
+    assert main(common + ["--run-dir", str(base), "--iterations", "1"]) == 0
+    for name in ("same", "b1", "b1_again"):
+        shutil.copytree(base, tmp_path / name)
+    assert main(common + ["--run-dir", str(tmp_path / "same"), "--resume", "--iterations", "1"]) == 0
+    for name in ("b1", "b1_again"):
+        assert main(common + ["--run-dir", str(tmp_path / name), "--resume", "--iterations", "1",
+                              "--reseed", "1"]) == 0
+
+    def second(name):
+        state = load_checkpoint(tmp_path / name / "checkpoints" / "latest.pt")
+        assert state["iteration"] == 2 and state["env_steps"] == 2 * 8 * 4   # the counters carry on
+        return state["history"][-1]["loss/value"], state["experiment"]["train"]["seed"]
+
+    assert second("b1") == second("b1_again")            # a branch is repeatable
+    assert second("b1")[1] == 1 and second("same")[1] == 0
+    assert second("b1")[0] != second("same")[0]          # and draws other samples than the continuation
+    with pytest.raises(SystemExit, match="--reseed 1: only with --resume"):
+        main(common + ["--run-dir", str(tmp_path / "new"), "--reseed", "1"])

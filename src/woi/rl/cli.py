@@ -57,6 +57,8 @@ def _experiment(args: argparse.Namespace, checkpoint: dict | None, overrides: li
     if checkpoint is not None:
         from woi.rl.policy import experiment_from_checkpoint  # noqa: PLC0415
         exp = experiment_from_checkpoint(checkpoint)
+        if args.reseed is not None:
+            exp.train.seed = args.reseed
     else:
         exp = experiment(args.preset, args.method)
         exp.train.seed = args.seed
@@ -101,7 +103,10 @@ def _train(args: argparse.Namespace) -> int:
         raise SystemExit(f"{run_dir} follows schedule {followed!r}: resume it with --schedule {followed}")
     stages = _schedule_stages(args, run_dir) if args.schedule else None
     deadline = time.time() + args.time_limit * 60 if args.time_limit else None
+    if args.reseed is not None and not args.resume:
+        raise SystemExit(f"--reseed {args.reseed}: only with --resume (a new run takes --seed)")
     checkpoint = _load_latest(args, latest) if args.resume else None
+    reseed = args.reseed is not None   # only the first stage of this call branches; later ones continue
     start = checkpoint["iteration"] if checkpoint is not None else 0
     if stages is None:
         stages = (Stage(start + (DEFAULT_ITERATIONS if args.iterations is None else args.iterations)),)
@@ -109,7 +114,9 @@ def _train(args: argparse.Namespace) -> int:
     while (found := overrides_at(stages, iteration)) is not None:
         stage, overrides = found
         exp = _experiment(args, checkpoint, overrides + list(args.set or []))
-        trainer = Trainer(exp, run_dir, resume=checkpoint is not None, backend=args.backend, checkpoint=checkpoint)
+        trainer = Trainer(exp, run_dir, resume=checkpoint is not None, backend=args.backend, checkpoint=checkpoint,
+                          reseed=reseed)
+        reseed = False
         print(f"run dir: {run_dir}: iterations {trainer.iteration} -> {stage.until} "
               f"({trainer.env_steps} env steps so far)")
         if args.schedule:
@@ -181,6 +188,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--run-dir", default=None, help="default runs/<preset>_<method>_s<seed>")
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
+    p.add_argument("--reseed", type=int, default=None, metavar="SEED",
+                   help="with --resume: branch the run, drawing from SEED instead of the checkpoint's random state")
     p.add_argument("--logger", choices=("tensorboard", "wandb"), default="tensorboard")
     p.add_argument("--set", nargs="+", metavar="PATH=VALUE",
                    help="override config fields, e.g. env.rewards.tracking_sigma=0.5 (kept in the run's checkpoints)")

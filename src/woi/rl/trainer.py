@@ -96,9 +96,11 @@ def params_checksum(module: torch.nn.Module) -> float:
 
 class Trainer:
     def __init__(self, exp: Experiment, run_dir: str | os.PathLike, resume: bool = False, quiet: bool = False,
-                 device: str = "cpu", backend: str = "mujoco_cpu", checkpoint: dict | None = None):
+                 device: str = "cpu", backend: str = "mujoco_cpu", checkpoint: dict | None = None,
+                 reseed: bool = False):
         """`resume` continues from run_dir's latest.pt; pass its already-loaded `checkpoint` to skip
-        reading it a second time."""
+        reading it a second time. `reseed` resumes the weights and counters but draws from
+        `exp.train.seed` instead of the checkpoint's random state: a branch, not a continuation."""
         exp.train.validate()
         self.exp = exp
         self.run_dir = Path(run_dir)
@@ -124,7 +126,7 @@ class Trainer:
         self.best_score = -math.inf       # of the periodic walking evaluation (train.eval_interval)
         self.interrupted = False          # the last learn() ended on Ctrl-C / SIGTERM
         if resume:
-            self._resume(checkpoint)
+            self._resume(checkpoint, restore_rng=not reseed)
         elif self.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             self.ckpt_dir.mkdir(exist_ok=True)
@@ -163,7 +165,7 @@ class Trainer:
         (self.run_dir / "curve.json").write_text(json.dumps(self.history))
         return path
 
-    def _resume(self, state: dict | None = None) -> None:
+    def _resume(self, state: dict | None = None, restore_rng: bool = True) -> None:
         if state is None:
             state = load_checkpoint(self.ckpt_dir / "latest.pt", expect_preset=self.exp.preset,
                                     expect_method=self.exp.method)
@@ -180,8 +182,9 @@ class Trainer:
         self.history = state["history"]
         self.env.common_step_counter = state["common_step_counter"]
         self.best_score = state.get("best_score", -math.inf)
-        torch.set_rng_state(state["rng"]["torch"])
-        self.env.gen.set_state(state["rng"]["env"])
+        if restore_rng:   # else keep the streams seeded from exp.train.seed above
+            torch.set_rng_state(state["rng"]["torch"])
+            self.env.gen.set_state(state["rng"]["env"])
 
     def evaluate_and_keep_best(self) -> float:
         """Score the current policy by a short walking evaluation (woi.eval.selection) and keep it as
