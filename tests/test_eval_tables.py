@@ -283,3 +283,25 @@ def test_speed_bands_round_trip_and_plot_like_the_arrays(tmp_path):
     assert narrow["mu=0.1"].band == (25.0, 75.0)
     with pytest.raises(ValueError, match=r"its band is the \(25.0, 75.0\) percentiles"):   # one title, one band
         plot_contact_foot_speed({"mu=0.1": {"woi": narrow["mu=0.1"]}}, tmp_path / "bad.png")
+
+
+def test_eval_tables_only_rewrites_the_tables_from_the_results_files(tmp_path):
+    from woi.cli import main
+    from woi.eval.config import EvalConfig
+
+    res = _results()
+    meta = {"eval": EvalConfig().to_dict()}
+    save_results(tmp_path / "results_woi.json", {"woi": res["woi"]}, meta)
+    assert main(["eval", "--tables-only", "--out", str(tmp_path)]) == 0
+    assert "97.0 (paper 100.0)" in (tmp_path / "table2.md").read_text()
+    assert not (tmp_path / "table3.md").exists()            # no ablation among the files yet
+    save_results(tmp_path / "results_wo_vlm.json", {"wo_vlm": res["woi"]}, meta)   # copied in from elsewhere
+    assert main(["eval", "--tables-only", "--out", str(tmp_path)]) == 0
+    assert "| w/o VLM |" in (tmp_path / "table2.md").read_text()
+    assert (tmp_path / "table3.md").exists() and (tmp_path / "outcomes.png").exists()
+    with pytest.raises(SystemExit, match="evaluated with thresholds .* pass the same threshold flags"):
+        main(["eval", "--tables-only", "--out", str(tmp_path), "--v-slip", "0.3"])
+    with pytest.raises(SystemExit, match="drop the checkpoints"):
+        main(["eval", "--tables-only", "--out", str(tmp_path), "some.pt"])
+    with pytest.raises(SystemExit, match="no results_"):
+        main(["eval", "--tables-only", "--out", str(tmp_path / "empty")])

@@ -19,8 +19,23 @@ def _speed_bands_path(out: Path, method: str) -> Path:
 
 def _eval(args: argparse.Namespace) -> int:
     cfg = EvalConfig.from_args(args)          # bad scenarios / μ fail here, before any simulation
+    if args.tables_only:
+        if args.checkpoints:
+            raise SystemExit("--tables-only evaluates nothing: drop the checkpoints "
+                             f"({' '.join(args.checkpoints)})")
+        out = Path(args.out)
+        files = sorted(out.glob("results_*.json"))
+        if not files:
+            raise SystemExit(f"--tables-only: no results_*.json in {out}")
+        for f in files:   # the thresholds printed under the tables must be the ones each file used
+            used = json.loads(f.read_text()).get("metadata", {}).get("eval", {}).get("thresholds")
+            if used is not None and used != cfg.thresholds.to_dict():
+                raise SystemExit(f"--tables-only: {f} was evaluated with thresholds {used}, not "
+                                 f"{cfg.thresholds.to_dict()}: pass the same threshold flags")
+        return _write_tables_and_plots(out, cfg, traces={})
     from woi.rl.policy import load_policy  # noqa: PLC0415 — heavy imports after argument checks
-    policies = [load_policy(c, expect_preset=args.preset) for c in args.checkpoints]
+    checkpoints = args.checkpoints or [str(SHIPPED_POLICY)]
+    policies = [load_policy(c, expect_preset=args.preset) for c in checkpoints]
     from woi.eval import plots, tables  # noqa: PLC0415
     from woi.eval.runner import evaluate_policy  # noqa: PLC0415
 
@@ -28,7 +43,7 @@ def _eval(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     print(cfg.describe())
     traces = {}
-    for policy, path in zip(policies, args.checkpoints):
+    for policy, path in zip(policies, checkpoints):
         method = policy.exp.method
         key = canonical_method(method) or method
         runs = evaluate_policy(policy, cfg, num_envs=args.num_envs, nthread=args.threads)
@@ -43,6 +58,14 @@ def _eval(args: argparse.Namespace) -> int:
         for name, r in results[key].items():
             print(f"{key:>14} {name:>10}: surv {r.E_surv:5.1f}  succ {r.E_succ:5.1f}  stuck {r.E_stuck:5.1f}  "
                   f"slip {r.E_slip:5.2f}  T_trial {r.T_trial:5.2f} s  T_stance {r.T_stance:4.2f} s  (N={r.N})")
+    return _write_tables_and_plots(out, cfg, traces)
+
+
+def _write_tables_and_plots(out: Path, cfg: EvalConfig, traces: dict) -> int:
+    """Tables 2/3, the outcome bars and the contact-foot-speed plot from every results_*.json in `out`
+    (each method's latest evaluation, wherever it was run); friction-estimate plots for the methods
+    evaluated in this call (`traces`)."""
+    from woi.eval import plots, tables  # noqa: PLC0415
     result_files = sorted(out.glob("results_*.json"))
     all_results = tables.load_results(*result_files)
     note = tables.budget_note(*result_files)
@@ -61,7 +84,8 @@ def _eval(args: argparse.Namespace) -> int:
             continue
         for name, bands in plots.load_speed_bands(npz).items():
             speeds.setdefault(name, {})[method] = bands
-    plots.plot_contact_foot_speed(speeds, out / "contact_foot_speed.png", v_slip=cfg.thresholds.slip_speed_mps)
+    if speeds:
+        plots.plot_contact_foot_speed(speeds, out / "contact_foot_speed.png", v_slip=cfg.thresholds.slip_speed_mps)
     for key, runs in traces.items():
         name = next((n for n in runs if "->" in n), next(iter(runs)))
         t = runs[name].trace
@@ -82,7 +106,7 @@ def _thread_count(text: str) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("eval", help="the paper's scenario suite → Table 2/3-style tables and plots")
-    p.add_argument("checkpoints", nargs="*", default=[str(SHIPPED_POLICY)],
+    p.add_argument("checkpoints", nargs="*", default=[],
                    help=f"checkpoint files or run directories (default: the shipped {SHIPPED_POLICY.name})")
     p.add_argument("--out", default="results", help="output folder (results_*.json there are merged)")
     p.add_argument("--num-envs", type=int, default=100, help="episodes simulated in parallel")
@@ -91,5 +115,8 @@ def register(sub) -> None:
                         "depend on it")
     p.add_argument("--preset", choices=("cpu", "paper"), default=None,
                    help="refuse checkpoints of another preset")
+    p.add_argument("--tables-only", action="store_true",
+                   help="evaluate nothing: rewrite the tables and plots of --out from its results_*.json "
+                        "(e.g. after copying in a method's results from another machine)")
     EvalConfig.add_arguments(p)
     p.set_defaults(func=_eval)
