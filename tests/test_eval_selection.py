@@ -37,6 +37,23 @@ def test_checkpoints_of_lists_a_runs_numbered_checkpoints_in_order(tmp_path):
         checkpoints_of(tmp_path)
 
 
+def test_last_and_every_pick_from_each_run_on_its_own(tmp_path):
+    from woi.eval.selection import pick_checkpoints
+    for run, its in (("a", (100, 200, 300)), ("b", (50, 150, 250, 350))):
+        ckpts = tmp_path / run / "checkpoints"
+        ckpts.mkdir(parents=True)
+        for it in its:
+            (ckpts / f"model_{it:05d}.pt").write_bytes(b"")
+    runs = [tmp_path / "a", tmp_path / "b"]
+    names = [f"{p.parent.parent.name}{p.stem[-3:]}" for p in pick_checkpoints(runs, last=2)]
+    assert names == ["a200", "a300", "b250", "b350"]
+    names = [f"{p.parent.parent.name}{p.stem[-3:]}" for p in pick_checkpoints(runs, every=2)]
+    assert names == ["a100", "a300", "b050", "b250"]
+    assert len(pick_checkpoints(runs)) == 7
+    with pytest.raises(ValueError, match="every = 0"):
+        pick_checkpoints(runs, every=0)
+
+
 def test_bad_selection_scenario_fails_before_simulation():
     with pytest.raises(ScenarioError, match="mu=7"):
         SelectionConfig(scenarios=("mu=7",)).eval_config()

@@ -10,6 +10,7 @@ from pathlib import Path
 from woi.eval.config import EvalConfig
 from woi.eval.paper_numbers import canonical_method
 from woi.rl.checkpoint import SHIPPED_POLICY
+from woi.utils.args import thread_count
 
 
 def _speed_bands_path(out: Path, method: str) -> Path:
@@ -97,20 +98,13 @@ def _write_tables_and_plots(out: Path, cfg: EvalConfig, traces: dict) -> int:
     return 0
 
 
-def _thread_count(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"--threads must be >= 1, got {value}")
-    return value
-
-
 def register(sub) -> None:
     p = sub.add_parser("eval", help="the paper's scenario suite → Table 2/3-style tables and plots")
     p.add_argument("checkpoints", nargs="*", default=[],
                    help=f"checkpoint files or run directories (default: the shipped {SHIPPED_POLICY.name})")
     p.add_argument("--out", default="results", help="output folder (results_*.json there are merged)")
     p.add_argument("--num-envs", type=int, default=100, help="episodes simulated in parallel")
-    p.add_argument("--threads", type=_thread_count, default=None,
+    p.add_argument("--threads", type=thread_count, default=None,
                    help="MuJoCo threads (default: all cores; 1 beside a training run). The results do not "
                         "depend on it")
     p.add_argument("--preset", choices=("cpu", "paper"), default=None,

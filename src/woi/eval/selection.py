@@ -19,6 +19,7 @@ from pathlib import Path
 
 from woi.eval.config import EvalConfig
 from woi.eval.metrics import ScenarioResult
+from woi.utils.args import thread_count
 
 SELECTION_SCENARIOS = ("mu=1.0", "mu=0.3", "mu=0.1", "1.0->0.1")
 
@@ -63,21 +64,25 @@ def checkpoints_of(path: str | Path) -> list[Path]:
     return found
 
 
+def pick_checkpoints(runs: list[str | Path], last: int = 0, every: int = 1) -> list[Path]:
+    """From each run on its own: its last `last` checkpoints (0: all), then every `every`-th."""
+    if last < 0 or every < 1:
+        raise ValueError(f"last = {last}, every = {every}: need last >= 0 and every >= 1")
+    return [p for run in runs for p in checkpoints_of(run)[-last if last else 0:][::every]]
+
+
 def _select(args: argparse.Namespace) -> int:
     cfg = SelectionConfig(episodes=args.episodes, seed=args.seed,
                           scenarios=tuple(args.scenarios) if args.scenarios else SELECTION_SCENARIOS)
     cfg.eval_config()                                   # bad scenarios fail before any simulation
-    paths = [p for item in args.runs for p in checkpoints_of(item)]
-    if args.last:
-        paths = paths[-args.last:]
-    paths = paths[::args.every]
+    paths = pick_checkpoints(args.runs, last=args.last, every=args.every)
     from tqdm import tqdm  # noqa: PLC0415
 
     from woi.rl.policy import load_policy  # noqa: PLC0415
     rows = []
     for path in tqdm(paths, unit="ckpt", desc="select"):
         policy = load_policy(path)
-        score, results = score_policy(policy, cfg)
+        score, results = score_policy(policy, cfg, nthread=args.threads)
         rows.append({"checkpoint": str(path), "iteration": policy.checkpoint.get("iteration"),
                      "env_steps": policy.checkpoint.get("env_steps"), "score": round(score, 2),
                      **{f"{n} succ/surv": f"{r.E_succ:.0f}/{r.E_surv:.0f}" for n, r in results.items()}})
@@ -100,5 +105,7 @@ def register(sub) -> None:
     p.add_argument("--last", type=int, default=0, help="only the last N checkpoints")
     p.add_argument("--every", type=int, default=1, help="every k-th checkpoint")
     p.add_argument("--json", default=None, help="write the ranking here")
+    p.add_argument("--threads", type=thread_count, default=None,
+                   help="MuJoCo threads (default: all cores; 1 beside a training run)")
     p.set_defaults(func=_select)
 
