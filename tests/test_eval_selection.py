@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from woi.eval.metrics import ScenarioResult
@@ -45,11 +47,12 @@ def test_last_and_every_pick_from_each_run_on_its_own(tmp_path):
         for it in its:
             (ckpts / f"model_{it:05d}.pt").write_bytes(b"")
     runs = [tmp_path / "a", tmp_path / "b"]
-    names = [f"{p.parent.parent.name}{p.stem[-3:]}" for p in pick_checkpoints(runs, last=2)]
-    assert names == ["a200", "a300", "b250", "b350"]
-    names = [f"{p.parent.parent.name}{p.stem[-3:]}" for p in pick_checkpoints(runs, every=2)]
-    assert names == ["a100", "a300", "b050", "b250"]
-    assert len(pick_checkpoints(runs)) == 7
+
+    def names(picks):
+        return {Path(run).name: [p.stem[-3:] for p in paths] for run, paths in picks.items()}
+    assert names(pick_checkpoints(runs, last=2)) == {"a": ["200", "300"], "b": ["250", "350"]}
+    assert names(pick_checkpoints(runs, every=2)) == {"a": ["100", "300"], "b": ["050", "250"]}
+    assert sum(len(v) for v in pick_checkpoints(runs).values()) == 7
     with pytest.raises(ValueError, match="every = 0"):
         pick_checkpoints(runs, every=0)
 
@@ -57,3 +60,32 @@ def test_last_and_every_pick_from_each_run_on_its_own(tmp_path):
 def test_bad_selection_scenario_fails_before_simulation():
     with pytest.raises(ScenarioError, match="mu=7"):
         SelectionConfig(scenarios=("mu=7",)).eval_config()
+
+
+def test_mean_over_checkpoints_averages_score_and_rates():
+    from woi.eval.selection import mean_over_checkpoints
+    a = {"mu=1.0": result("mu=1.0", 100, 100), "mu=0.1": result("mu=0.1", 40, 60)}   # score (100 + 50) / 2 = 75
+    b = {"mu=1.0": result("mu=1.0", 90, 90), "mu=0.1": result("mu=0.1", 60, 60)}     # score (90 + 60) / 2 = 75
+    c = {"mu=1.0": result("mu=1.0", 80, 100), "mu=0.1": result("mu=0.1", 20, 20)}    # score (90 + 20) / 2 = 55
+    m = mean_over_checkpoints([a, b, c])
+    assert m == {"checkpoints": 3, "score": 68.33, "mu=1.0 succ/surv": "90.0/96.7", "mu=0.1 succ/surv": "40.0/46.7"}
+    with pytest.raises(ValueError, match="at least one"):
+        mean_over_checkpoints([])
+
+
+def test_woi_select_ranks_a_runs_checkpoints_and_averages_them(tmp_path):
+    import json
+
+    from woi.cli import main
+    run = tmp_path / "run"
+    assert main(["train", "--num-envs", "4", "--steps-per-env", "4", "--save-interval", "1", "--iterations", "2",
+                 "--run-dir", str(run)]) == 0
+    out = tmp_path / "select.json"
+    assert main(["select", str(run), "--episodes", "2", "--scenarios", "mu=1.0", "--seed", "3", "--threads", "1",
+                 "--json", str(out)]) == 0
+    got = json.loads(out.read_text())
+    assert [r["iteration"] for r in got["rows"]] == [1, 2]
+    mean = got["run_means"][str(run)]
+    assert mean["checkpoints"] == 2
+    assert mean["score"] == round(sum(r["score"] for r in got["rows"]) / 2, 2)
+    assert got["best"]["score"] == max(r["score"] for r in got["rows"])

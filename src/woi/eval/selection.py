@@ -64,34 +64,58 @@ def checkpoints_of(path: str | Path) -> list[Path]:
     return found
 
 
-def pick_checkpoints(runs: list[str | Path], last: int = 0, every: int = 1) -> list[Path]:
+def pick_checkpoints(runs: list[str | Path], last: int = 0, every: int = 1) -> dict[str, list[Path]]:
     """From each run on its own: its last `last` checkpoints (0: all), then every `every`-th."""
     if last < 0 or every < 1:
         raise ValueError(f"last = {last}, every = {every}: need last >= 0 and every >= 1")
-    return [p for run in runs for p in checkpoints_of(run)[-last if last else 0:][::every]]
+    return {str(run): checkpoints_of(run)[-last if last else 0:][::every] for run in runs}
+
+
+def mean_over_checkpoints(per_checkpoint: list[dict[str, ScenarioResult]]) -> dict:
+    """A run's recipe measured over several of its checkpoints rather than one: the mean selection score
+    and per-scenario mean E_succ / E_surv. One checkpoint's ice success swings by tens of points from
+    one evaluation interval to the next (TRAINING.md, session 2), so one checkpoint compares recipes badly."""
+    if not per_checkpoint:
+        raise ValueError("mean_over_checkpoints needs at least one checkpoint's results")
+    n = len(per_checkpoint)
+    scenarios = list(per_checkpoint[0])
+    return {"checkpoints": n,
+            "score": round(sum(selection_score(r) for r in per_checkpoint) / n, 2),
+            **{f"{sc} succ/surv": (f"{sum(r[sc].E_succ for r in per_checkpoint) / n:.1f}/"
+                                   f"{sum(r[sc].E_surv for r in per_checkpoint) / n:.1f}") for sc in scenarios}}
 
 
 def _select(args: argparse.Namespace) -> int:
     cfg = SelectionConfig(episodes=args.episodes, seed=args.seed,
                           scenarios=tuple(args.scenarios) if args.scenarios else SELECTION_SCENARIOS)
     cfg.eval_config()                                   # bad scenarios fail before any simulation
-    paths = pick_checkpoints(args.runs, last=args.last, every=args.every)
+    picks = pick_checkpoints(args.runs, last=args.last, every=args.every)
     from tqdm import tqdm  # noqa: PLC0415
 
     from woi.rl.policy import load_policy  # noqa: PLC0415
-    rows = []
-    for path in tqdm(paths, unit="ckpt", desc="select"):
-        policy = load_policy(path)
-        score, results = score_policy(policy, cfg, nthread=args.threads)
-        rows.append({"checkpoint": str(path), "iteration": policy.checkpoint.get("iteration"),
-                     "env_steps": policy.checkpoint.get("env_steps"), "score": round(score, 2),
-                     **{f"{n} succ/surv": f"{r.E_succ:.0f}/{r.E_surv:.0f}" for n, r in results.items()}})
-        tqdm.write(" ".join(f"{k}={v}" for k, v in rows[-1].items()))
+    rows, means = [], {}
+    bar = tqdm(total=sum(len(paths) for paths in picks.values()), unit="ckpt", desc="select")
+    for run, paths in picks.items():
+        per_checkpoint = []
+        for path in paths:
+            policy = load_policy(path)
+            score, results = score_policy(policy, cfg, nthread=args.threads)
+            per_checkpoint.append(results)
+            rows.append({"checkpoint": str(path), "iteration": policy.checkpoint.get("iteration"),
+                         "env_steps": policy.checkpoint.get("env_steps"), "score": round(score, 2),
+                         **{f"{n} succ/surv": f"{r.E_succ:.0f}/{r.E_surv:.0f}" for n, r in results.items()}})
+            tqdm.write(" ".join(f"{k}={v}" for k, v in rows[-1].items()))
+            bar.update()
+        if len(paths) > 1:
+            means[run] = mean_over_checkpoints(per_checkpoint)
+    bar.close()
+    for run, m in means.items():
+        print(f"mean of {run}: " + " ".join(f"{k}={v}" for k, v in m.items()))
     best = max(rows, key=lambda r: (r["score"], r["iteration"] or 0))
     print(f"best: {best['checkpoint']} (score {best['score']}; {cfg.episodes} episodes per scenario, seed {cfg.seed})")
     if args.json:
         Path(args.json).write_text(json.dumps({"config": vars(cfg) | {"scenarios": list(cfg.scenarios)},
-                                               "rows": rows, "best": best}, indent=1))
+                                               "rows": rows, "best": best, "run_means": means}, indent=1))
     return 0
 
 
