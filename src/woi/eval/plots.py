@@ -176,8 +176,10 @@ def plot_outcome_bars(
             values = [getattr(per[s], metric) if s in per else np.nan for s in scenarios]
             offs = x - 0.4 + width * (k + 0.5)
             bars = ax.bar(offs, values, width * 0.92, color=c, label=method_label(method))
-            # Values on the bars: a 0 % bar is otherwise invisible.
-            ax.bar_label(bars, fmt="%.1f", fontsize=7, padding=1)
+            # Values on the bars: a 0 % bar is otherwise invisible. Upright when many bars share a group.
+            crowded = len(methods) > 4
+            ax.bar_label(bars, fmt="%.0f" if crowded else "%.1f", fontsize=6 if crowded else 7, padding=1,
+                         rotation=90 if crowded else 0)
             if show_paper:
                 paper = [(paper_cell(method, s) or {}).get(metric, np.nan) for s in scenarios]
                 if np.isfinite(paper).any():
