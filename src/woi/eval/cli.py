@@ -28,8 +28,9 @@ def _eval(args: argparse.Namespace) -> int:
         files = sorted(out.glob("results_*.json"))
         if not files:
             raise SystemExit(f"--tables-only: no results_*.json in {out}")
+        from woi.eval.tables import results_metadata  # noqa: PLC0415
         for f in files:   # the thresholds printed under the tables must be the ones each file used
-            used = json.loads(f.read_text()).get("metadata", {}).get("eval", {}).get("thresholds")
+            used = results_metadata(f)[0].get("eval", {}).get("thresholds")
             if used is not None and used != cfg.thresholds.to_dict():
                 raise SystemExit(f"--tables-only: {f} was evaluated with thresholds {used}, not "
                                  f"{cfg.thresholds.to_dict()}: pass the same threshold flags")

@@ -274,14 +274,19 @@ def save_results(path: str | Path, results: Results, metadata: Mapping | None = 
     return path
 
 
+def results_metadata(path: str | Path) -> tuple[dict, list[str]]:
+    """A results file's metadata (checkpoint, budget, eval config) and the methods it holds."""
+    data = json.loads(Path(path).read_text())
+    return data.get("metadata", {}), list(data.get("results", {}))
+
+
 def budget_note(*paths: str | Path) -> str:
     """One line naming each method's training budget (env steps, iteration) from the results files'
     metadata, so that a table says how much training stands behind each row."""
     parts = []
     for path in paths:
-        data = json.loads(Path(path).read_text())
-        meta = data.get("metadata", {})
-        for method in data.get("results", {}):
+        meta, methods = results_metadata(path)
+        for method in methods:
             steps = meta.get("env_steps")
             budget = f"{steps / 1e6:.1f}M env steps" if steps else "budget unknown"
             if meta.get("iteration"):
