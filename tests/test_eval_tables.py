@@ -301,6 +301,10 @@ def test_eval_tables_only_rewrites_the_tables_from_the_results_files(tmp_path):
     assert (tmp_path / "table3.md").exists() and (tmp_path / "outcomes.png").exists()
     with pytest.raises(SystemExit, match="evaluated with thresholds .* pass the same threshold flags"):
         main(["eval", "--tables-only", "--out", str(tmp_path), "--v-slip", "0.3"])
+    # A real evaluation into the same folder is refused too, before it simulates anything (its own
+    # results_woi.json would be replaced; the copied-in wo_vlm file would not)
+    with pytest.raises(SystemExit, match="results_wo_vlm.json was evaluated with thresholds"):
+        main(["eval", "--out", str(tmp_path), "--v-slip", "0.3", "--episodes", "1", "--scenarios", "mu=1.0"])
     with pytest.raises(SystemExit, match="drop the checkpoints"):
         main(["eval", "--tables-only", "--out", str(tmp_path), "some.pt"])
     with pytest.raises(SystemExit, match="no results_"):

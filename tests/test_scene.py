@@ -12,7 +12,7 @@ import torch
 
 from woi.assets import g1, scene
 
-PRESETS = ("paper", "cpu")
+PRESETS = ("paper", "cpu", "cpu_waist")
 
 
 def _model(preset: str) -> mujoco.MjModel:
@@ -29,7 +29,7 @@ def test_presets_actuate_29_and_12_joints():
 
 
 def test_unknown_preset_lists_the_presets():
-    with pytest.raises(ValueError, match=r"'walk'.*\['cpu', 'paper'\]"):
+    with pytest.raises(ValueError, match=r"'walk'.*\['cpu', 'cpu_waist', 'paper'\]"):
         scene.scene_config("walk")
 
 

@@ -35,7 +35,7 @@ def _hold(backend: MujocoCpuBackend) -> torch.Tensor:
     return torch.as_tensor(backend.cfg.default_joint_pos()).expand(backend.num_envs, -1)
 
 
-@pytest.mark.parametrize("preset,joints", [("paper", 29), ("cpu", 12)])
+@pytest.mark.parametrize("preset,joints", [("paper", 29), ("cpu", 12), ("cpu_waist", 13)])
 def test_state_shapes_and_time(preset, joints):
     backend = _standing(preset, 3)
     assert backend.num_joints == joints
@@ -252,4 +252,4 @@ def test_woi_sim_command_runs_and_summarises(capsys):
     assert 0.6 < summary["base_height_mean"] < 0.85 and summary["unstable_steps"] == 0
     assert summary["contact_share_left"] > 0.5
     assert main(["sim", "--preset", "walk", "--no-progress"]) == 2
-    assert "['cpu', 'paper']" in capsys.readouterr().err
+    assert "['cpu', 'cpu_waist', 'paper']" in capsys.readouterr().err

@@ -122,7 +122,12 @@ CPU_SCENE = SceneConfig(
     decimation=2,                         # 50 Hz control, as the CPU probe trained (facts/cpu-training-probe.md)
     base_height=0.8,
 )
-SCENES = {"paper": PAPER_SCENE, "cpu": CPU_SCENE}
+# The cpu scene with the waist yaw unlocked (13 DoF): on ice the legs' swing needs a counter-rotation
+# that the locked 12-DoF body can only take from foot friction (TRAINING.md item 19). G1 motor order
+# puts waist yaw right after the 12 leg joints, so the first 12 actions mean what they mean in `cpu`.
+# unitree_rl_gym gives no waist gains; joint_spec falls back to mjlab's for it.
+CPU_WAIST_SCENE = replace(CPU_SCENE, actuated_joints=(*g1.G1_LEG_JOINTS, "waist_yaw_joint"))
+SCENES = {"paper": PAPER_SCENE, "cpu": CPU_SCENE, "cpu_waist": CPU_WAIST_SCENE}
 
 
 def scene_config(preset: str) -> SceneConfig:

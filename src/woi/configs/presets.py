@@ -1,19 +1,20 @@
 """Presets and methods as small diffs of the base configs.
 
-Presets pick the robot model and physics (`cpu`: 12 leg DoF on 2 CPU cores; `paper`: 29 DoF, the
-paper's setting, the config to run on a GPU). Methods pick the policy architecture, its
-observations and its friction range (paper Table 1 and §4.1 ablations).
+Presets pick the robot model and physics (`cpu`: 12 leg DoF on 2 CPU cores; `cpu_waist`: the same
+with the waist yaw unlocked; `paper`: 29 DoF, the paper's setting, the config to run on a GPU).
+Methods pick the policy architecture, its observations and its friction range (paper Table 1 and
+§4.1 ablations).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-from woi.assets.scene import CPU_SCENE, PAPER_SCENE
+from woi.assets.scene import CPU_SCENE, CPU_WAIST_SCENE, PAPER_SCENE
 from woi.envs.config import EnvConfig
 from woi.rl.config import ModelConfig, TrainConfig
 
-PRESETS = ("cpu", "paper")
+PRESETS = ("cpu", "cpu_waist", "paper")
 METHODS = ("woi", "wo_vlm", "wo_estimator", "wo_both", "woi_1dcnn", "woi_lstm", "legged_gym", "dwl")
 
 
@@ -33,6 +34,8 @@ def env_config(preset: str) -> EnvConfig:
         env = EnvConfig(scene=CPU_SCENE, num_envs=256)
         env.friction = replace(env.friction, curriculum_start_low=0.6, curriculum_steps=36_000)
         return env
+    if preset == "cpu_waist":
+        return replace(env_config("cpu"), scene=CPU_WAIST_SCENE)
     if preset == "paper":
         # mjlab's per-joint action scale 0.25·effort/kp is ~0.55–0.9 rad for the legs; we keep one
         # scalar (0.25 rad, unitree_rl_gym) so both presets share the action semantics.

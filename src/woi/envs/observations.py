@@ -144,6 +144,36 @@ def estimator_dim(num_joints: int) -> int:
     return 3 + 3 + 5 * num_joints + 2
 
 
+def _blank(num_joints: int) -> tuple[SimState, TaskContext]:
+    """A one-env state and context of zeros (identity orientation) with `num_joints` joints."""
+    z = torch.zeros
+    s = SimState(base_pos=z(1, 3), base_quat=torch.tensor([[1.0, 0.0, 0.0, 0.0]]), base_lin_vel=z(1, 3),
+                 base_ang_vel=z(1, 3), joint_pos=z(1, num_joints), joint_vel=z(1, num_joints),
+                 joint_torque=z(1, num_joints), joint_torque_demand=z(1, num_joints), foot_pos=z(1, 2, 3),
+                 foot_vel=z(1, 2, 3), foot_force=z(1, 2, 3), foot_contact=z(1, 2, dtype=torch.bool),
+                 bad_contact=z(1, dtype=torch.bool), unstable=z(1, dtype=torch.bool), time=z(1))
+    c = TaskContext(commands=z(1, 3), last_actions=z(1, num_joints), gait_phase=z(1),
+                    default_joint_pos=z(num_joints), effort_limit=torch.ones(num_joints), mu_pred=z(1),
+                    mu_contact=z(1), command_scale=torch.ones(3), ang_vel_scale=1.0, joint_vel_scale=1.0,
+                    lin_vel_scale=1.0, body_weight=1.0)
+    return s, c
+
+
+def column_map(terms, old_joints: int, new_joints: int) -> torch.Tensor:
+    """Where each column of a group built from `terms` with `old_joints` joints lands in the same group
+    built with `new_joints` (≥ old) joints, the new joints appended after the old ones in every
+    per-joint term. Widths come from evaluating the terms, so this follows the terms as they change."""
+    if new_joints < old_joints:
+        raise ValueError(f"column_map widens only: {old_joints} -> {new_joints} joints")
+    old_state, new_state = _blank(old_joints), _blank(new_joints)
+    index, start = [], 0
+    for term in terms:
+        old_w, new_w = term(*old_state).shape[-1], term(*new_state).shape[-1]
+        index.append(torch.arange(old_w) + start)   # per-joint terms keep the old joints first
+        start += new_w
+    return torch.cat(index)
+
+
 def add_sensor_noise(s: SimState, scale: dict[str, float], generator: torch.Generator) -> SimState:
     """A copy of the state with uniform sensor noise on what the robot's own sensors measure."""
     def noisy(x: torch.Tensor, amplitude: float) -> torch.Tensor:

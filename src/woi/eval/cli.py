@@ -7,6 +7,7 @@ import argparse
 import json
 from pathlib import Path
 
+from woi.configs.presets import PRESETS
 from woi.eval.config import EvalConfig
 from woi.eval.paper_numbers import canonical_method
 from woi.rl.checkpoint import SHIPPED_POLICY
@@ -28,16 +29,12 @@ def _eval(args: argparse.Namespace) -> int:
         files = sorted(out.glob("results_*.json"))
         if not files:
             raise SystemExit(f"--tables-only: no results_*.json in {out}")
-        from woi.eval.tables import results_metadata  # noqa: PLC0415
-        for f in files:   # the thresholds printed under the tables must be the ones each file used
-            used = results_metadata(f)[0].get("eval", {}).get("thresholds")
-            if used is not None and used != cfg.thresholds.to_dict():
-                raise SystemExit(f"--tables-only: {f} was evaluated with thresholds {used}, not "
-                                 f"{cfg.thresholds.to_dict()}: pass the same threshold flags")
+        _check_thresholds(out, cfg)
         return _write_tables_and_plots(out, cfg, traces={})
     from woi.rl.policy import load_policy  # noqa: PLC0415 — heavy imports after argument checks
     checkpoints = args.checkpoints or [str(SHIPPED_POLICY)]
     policies = [load_policy(c, expect_preset=args.preset) for c in checkpoints]
+    _check_thresholds(Path(args.out), cfg, replaced={canonical_method(p.exp.method) or p.exp.method for p in policies})
     from woi.eval import plots, tables  # noqa: PLC0415
     from woi.eval.runner import evaluate_policy  # noqa: PLC0415
 
@@ -61,6 +58,19 @@ def _eval(args: argparse.Namespace) -> int:
             print(f"{key:>14} {name:>10}: surv {r.E_surv:5.1f}  succ {r.E_succ:5.1f}  stuck {r.E_stuck:5.1f}  "
                   f"slip {r.E_slip:5.2f}  T_trial {r.T_trial:5.2f} s  T_stance {r.T_stance:4.2f} s  (N={r.N})")
     return _write_tables_and_plots(out, cfg, traces)
+
+
+def _check_thresholds(out: Path, cfg: EvalConfig, replaced: set[str] = frozenset()) -> None:
+    """The tables join every results_*.json in `out` under one set of thresholds: refuse a file that
+    used others (before any simulation), unless this call is about to replace it."""
+    from woi.eval.tables import results_metadata  # noqa: PLC0415
+    for f in sorted(out.glob("results_*.json")):
+        if f.stem.removeprefix("results_") in replaced:
+            continue
+        used = results_metadata(f)[0].get("eval", {}).get("thresholds")
+        if used is not None and used != cfg.thresholds.to_dict():
+            raise SystemExit(f"{f} was evaluated with thresholds {used}, not {cfg.thresholds.to_dict()}: "
+                             "pass the same threshold flags, or write to another --out")
 
 
 def _write_tables_and_plots(out: Path, cfg: EvalConfig, traces: dict) -> int:
@@ -108,7 +118,7 @@ def register(sub) -> None:
     p.add_argument("--threads", type=thread_count, default=None,
                    help="MuJoCo threads (default: all cores; 1 beside a training run). The results do not "
                         "depend on it")
-    p.add_argument("--preset", choices=("cpu", "paper"), default=None,
+    p.add_argument("--preset", choices=PRESETS, default=None,
                    help="refuse checkpoints of another preset")
     p.add_argument("--tables-only", action="store_true",
                    help="evaluate nothing: rewrite the tables and plots of --out from its results_*.json "

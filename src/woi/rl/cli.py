@@ -174,6 +174,23 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _widen(args: argparse.Namespace) -> int:
+    from woi.rl.checkpoint import load_checkpoint, save_checkpoint  # noqa: PLC0415
+    from woi.rl.widen import widen_checkpoint  # noqa: PLC0415
+
+    latest = Path(args.run_dir) / "checkpoints" / "latest.pt"
+    if latest.exists():
+        raise SystemExit(f"{args.run_dir} already holds a run; choose another --run-dir")
+    old = load_checkpoint(args.checkpoint)
+    state = widen_checkpoint(old, args.preset)
+    save_checkpoint(state, latest)
+    print(f"wrote {latest}: {old['preset']} iteration {old['iteration']} widened to {args.preset} "
+          f"({old['num_actions']} -> {state['num_actions']} actions). Continue it with\n"
+          f"  woi train --preset {args.preset} --method {state['method']} --run-dir {args.run_dir} --resume "
+          f"--iterations N")
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("train", help="PPO training of a friction-aware G1 policy (or a baseline / ablation)")
     p.add_argument("--preset", choices=PRESETS, default="cpu")
@@ -204,6 +221,13 @@ def register(sub) -> None:
     p.add_argument("--backend", choices=("mujoco_cpu", "mujoco_warp"), default="mujoco_cpu",
                    help="physics: native MuJoCo on CPU threads, or MuJoCo Warp (on the GPU when there is one)")
     p.set_defaults(func=_train)
+
+    w = sub.add_parser("widen", help="start a run of a preset with more joints (cpu_waist) from a trained "
+                                     "checkpoint of one with fewer (cpu): the weights carry over")
+    w.add_argument("checkpoint")
+    w.add_argument("--preset", choices=PRESETS, required=True)
+    w.add_argument("--run-dir", required=True)
+    w.set_defaults(func=_widen)
 
     e = sub.add_parser("export", help="ONNX + TorchScript export of a policy checkpoint for deployment")
     e.add_argument("checkpoint")

@@ -21,8 +21,8 @@ class Stage:
     note: str = ""
 
 
-# The lineage of src/woi/checkpoints/cpu_woi.pt (TRAINING.md, sessions 1, 2 and 7), iteration for
-# iteration: 5200 iterations × 256 envs × 24 steps = 31.9M env steps (28.9M at the end of stage 6).
+# The lineage of src/woi/checkpoints/cpu_woi.pt (TRAINING.md, sessions 1, 2, 7 and 9), iteration for
+# iteration: 5450 iterations × 256 envs × 24 steps = 33.5M env steps (31.9M at the end of stage 7).
 SHIPPED_WOI_CPU: tuple[Stage, ...] = (
     Stage(1050, (), "preset defaults: learns to stand"),
     Stage(1825, ("env.rewards.tracking_sigma=0.5", "env.rewards.scales.tracking_lin_vel=1.5",
@@ -33,6 +33,7 @@ SHIPPED_WOI_CPU: tuple[Stage, ...] = (
     Stage(4050, ("env.rewards.scales.termination=-100", "train.eval_interval=150"), "fall penalty"),
     Stage(4700, ("train.ppo.entropy_coef=0.002", "train.eval_interval=100"), "less action noise"),
     Stage(5200, ("env.rewards.scales.tracking_ang_vel=1.5",), "yaw tracking x3: ice falls are spin-outs"),
+    Stage(5450, ("env.rewards.scales.termination=-300",), "fall penalty x3"),
 )
 
 @dataclass(frozen=True)
