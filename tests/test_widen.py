@@ -130,3 +130,17 @@ def test_widening_refuses_a_preset_that_does_not_extend_the_old_joints(widened):
     _, new_state = widened
     with pytest.raises(ValueError, match="must actuate 'cpu_waist'"):
         widen_checkpoint(new_state, "cpu")
+
+
+def test_woi_widen_writes_a_run_to_resume_and_refuses_to_overwrite_one(widened, tmp_path, capsys):
+    from woi.cli import main
+
+    old_state, _ = widened
+    torch.save(old_state, tmp_path / "cpu.pt")
+    run = tmp_path / "run"
+    assert main(["widen", str(tmp_path / "cpu.pt"), "--preset", "cpu_waist", "--run-dir", str(run)]) == 0
+    assert "woi train --preset cpu_waist --method woi" in capsys.readouterr().out
+    written = torch.load(run / "checkpoints" / "latest.pt", weights_only=False)
+    assert (written["preset"], written["num_actions"]) == ("cpu_waist", 13)
+    with pytest.raises(SystemExit, match="already holds a run"):
+        main(["widen", str(tmp_path / "cpu.pt"), "--preset", "cpu_waist", "--run-dir", str(run)])
