@@ -34,7 +34,8 @@ def _eval(args: argparse.Namespace) -> int:
     from woi.rl.policy import load_policy  # noqa: PLC0415 — heavy imports after argument checks
     checkpoints = args.checkpoints or [str(SHIPPED_POLICY)]
     policies = [load_policy(c, expect_preset=args.preset) for c in checkpoints]
-    _check_thresholds(Path(args.out), cfg, replaced={canonical_method(p.exp.method) or p.exp.method for p in policies})
+    keys = [canonical_method(p.exp.method) or p.exp.method for p in policies]   # results_<key>.json
+    _check_thresholds(Path(args.out), cfg, replaced=set(keys))
     from woi.eval import plots, tables  # noqa: PLC0415
     from woi.eval.runner import evaluate_policy  # noqa: PLC0415
 
@@ -42,9 +43,8 @@ def _eval(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     print(cfg.describe())
     traces = {}
-    for policy, path in zip(policies, checkpoints):
+    for policy, path, key in zip(policies, checkpoints, keys):
         method = policy.exp.method
-        key = canonical_method(method) or method
         runs = evaluate_policy(policy, cfg, num_envs=args.num_envs, nthread=args.threads)
         results = {key: {name: run.metrics.summarize(name) for name, run in runs.items()}}
         meta = {"checkpoint": str(path), "preset": policy.exp.preset, "method": method,

@@ -28,24 +28,18 @@ class _ColumnMaps:
 
     def __init__(self, old_j: int, new_j: int):
         self.policy = ob.column_map(ob.ACTOR_TERMS, old_j, new_j)
-        self.grow = len(ob.column_map(ob.ACTOR_TERMS, new_j, new_j)) - len(self.policy)
-        est = ob.column_map(ob.ESTIMATOR_TERMS, old_j, new_j)
-        self.fixed = {(len(est), len(ob.column_map(ob.ESTIMATOR_TERMS, new_j, new_j))): est,
+        self.grow = ob.actor_dim(new_j) - ob.actor_dim(old_j)
+        estimator = ob.column_map(ob.ESTIMATOR_TERMS, old_j, new_j)
+        self.fixed = {(ob.estimator_dim(old_j), ob.estimator_dim(new_j)): estimator,
                       (old_j, new_j): torch.arange(old_j)}   # actions: the old joints first
 
-    def __contains__(self, key: tuple[int, int]) -> bool:
-        return key in self.fixed or self._starts_with_policy(key)
-
-    def _starts_with_policy(self, key: tuple[int, int]) -> bool:
-        # The critic's input and the actor's latent both start with o_t; what follows has fixed width.
-        return key[0] >= len(self.policy) and key[1] - key[0] == self.grow
-
-    def __getitem__(self, key: tuple[int, int]) -> torch.Tensor:
+    def lookup(self, key: tuple[int, int]) -> torch.Tensor | None:
         if key in self.fixed:
             return self.fixed[key]
-        if not self._starts_with_policy(key):
-            raise KeyError(key)
-        return torch.cat([self.policy, torch.arange(len(self.policy), key[0]) + self.grow])
+        # The critic's input and the actor's latent both start with o_t; what follows has fixed width.
+        if key[0] >= len(self.policy) and key[1] - key[0] == self.grow:
+            return torch.cat([self.policy, torch.arange(len(self.policy), key[0]) + self.grow])
+        return None
 
     def __repr__(self) -> str:
         return f"{sorted(self.fixed)} and o_t-first vectors (+{self.grow})"
@@ -56,14 +50,14 @@ def _widen(name: str, old: torch.Tensor, like: torch.Tensor, maps: _ColumnMaps, 
     if old.shape == like.shape:
         return old.clone()
     dims = [d for d in range(old.dim()) if old.shape[d] != like.shape[d]] if old.dim() == like.dim() else []
-    key = (old.shape[dims[0]], like.shape[dims[0]]) if len(dims) == 1 else None
-    if key not in maps:
+    index = maps.lookup((old.shape[dims[0]], like.shape[dims[0]])) if len(dims) == 1 else None
+    if index is None:
         raise ValueError(f"cannot widen {name}: shape {tuple(old.shape)} -> {tuple(like.shape)} "
                          f"is not one of the widened inputs/outputs: {maps}")
     out = torch.full_like(like, fill)
-    index = [slice(None)] * old.dim()
-    index[dims[0]] = maps[key]
-    out[tuple(index)] = old
+    where = [slice(None)] * old.dim()
+    where[dims[0]] = index
+    out[tuple(where)] = old
     return out
 
 
