@@ -138,8 +138,10 @@ def test_cached_detached_features_give_the_same_update(tmp_path, method):
         trainer.learn(2)
         runs[cache] = trainer.alg.actor.state_dict()
         assert "detached_features" not in trainer.alg.storage.observations.keys()
+    # The cached pass sums in another order; Adam's normalisation magnifies that float32 rounding on
+    # near-zero gradients (2e-6 measured on one CPU), while a wrong feature moves weights by ~lr = 1e-3.
     for name, value in runs[True].items():
-        assert torch.allclose(value, runs[False][name], atol=1e-6), name
+        assert torch.allclose(value, runs[False][name], atol=2e-5), name
 
 
 def test_resume_with_a_fixed_schedule_uses_the_configured_learning_rate(tmp_path):
