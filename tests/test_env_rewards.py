@@ -66,6 +66,21 @@ def test_tracking_lin_vel_peaks_when_velocity_matches_command_in_body_frame():
     torch.testing.assert_close(r, expected, atol=1e-5, rtol=0)
 
 
+def test_safe_speed_target_caps_the_tracked_speed_by_friction():
+    # slope 4: μ 0.1 caps a 1 m/s command at 0.4 m/s, μ 0.5 leaves it whole; the direction is kept.
+    cmd = rows([1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.2, 0.0, 0.0])
+    mu = torch.tensor([0.1, 0.5, 0.1, 0.1])
+    capped = context(4, commands=cmd, mu_contact=mu, safe_speed_per_mu=4.0)
+    expected_target = rows([0.4, 0.0], [1.0, 0.0], [0.0, -0.4], [0.2, 0.0])
+    torch.testing.assert_close(rw.tracked_lin_vel_command(capped), expected_target)
+    vel = rows([0.4, 0.0, 0.0], [0.4, 0.0, 0.0], [0.0, -0.4, 0.0], [0.4, 0.0, 0.0])
+    r = rw.tracking_lin_vel(state(4, base_lin_vel=vel), capped)
+    torch.testing.assert_close(r, torch.tensor([1.0, math.exp(-0.36 / 0.25), 1.0, math.exp(-0.04 / 0.25)]))
+    # slope 0 (the default): plain tracking of the full command, μ ignored.
+    plain = rw.tracking_lin_vel(state(4, base_lin_vel=vel), context(4, commands=cmd, mu_contact=mu))
+    torch.testing.assert_close(plain[0], torch.tensor(math.exp(-0.36 / 0.25)))
+
+
 def test_tracking_ang_vel_peaks_at_commanded_yaw_rate():
     cmd = rows([0.0, 0.0, 0.5]).repeat(3, 1)
     ang = rows([0.0, 0.0, 0.5], [0.0, 0.0, 0.0], [0.0, 0.0, -0.5])

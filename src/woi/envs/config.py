@@ -184,6 +184,10 @@ class RewardConfig:
     feet_swing_height_target: float = 0.08
     soft_dof_pos_limit: float = 0.9
     only_positive: bool = True      # unitree_rl_gym clips the total at 0
+    # Friction-aware speed target (this project's; 0 = the paper's plain tracking): tracking_lin_vel
+    # asks for at most this × μ_contact m/s, e.g. 4.0 → 0.4 m/s on μ = 0.1, the full 1 m/s from μ = 0.25.
+    # Measured motive: the shipped policy survives μ = 0.1 more often under a slower command (TRAINING.md).
+    safe_speed_per_mu: float = 0.0
 
     def validate(self, known_terms) -> None:
         unknown = sorted(set(self.scales) - set(known_terms))
@@ -191,6 +195,7 @@ class RewardConfig:
         bad = {k: v for k, v in self.scales.items() if not math.isfinite(v)}
         _check(not bad, "rewards.scales", bad, "scales must be finite")
         _check(self.tracking_sigma > 0, "rewards.tracking_sigma", self.tracking_sigma, "must be > 0")
+        _check(self.safe_speed_per_mu >= 0, "rewards.safe_speed_per_mu", self.safe_speed_per_mu, "must be >= 0")
         _check(0 < self.soft_dof_pos_limit <= 1, "rewards.soft_dof_pos_limit", self.soft_dof_pos_limit,
                "must be in (0, 1]")
 

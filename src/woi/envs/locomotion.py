@@ -188,7 +188,8 @@ class LocomotionEnv(VecEnv):
             last_joint_vel=self.last_joint_vel, stance=self.clock_stance(), default_joint_pos=self.default_joint_pos,
             soft_joint_limits=self.soft_joint_limits, hip_joint_ids=self.hip_joint_ids, terminated=terminated,
             dt=self.dt, tracking_sigma=rc.tracking_sigma, base_height_target=rc.base_height_target,
-            feet_swing_height_target=rc.feet_swing_height_target)
+            feet_swing_height_target=rc.feet_swing_height_target, mu_contact=self.mu_contact,
+            safe_speed_per_mu=rc.safe_speed_per_mu)
 
     def _rewards(self, s: SimState, terminated: torch.Tensor) -> torch.Tensor:
         ctx = self.reward_context(terminated)

@@ -32,14 +32,29 @@ class RewardContext:
     tracking_sigma: float
     base_height_target: float
     feet_swing_height_target: float
+    # Friction-aware speed target (RewardConfig.safe_speed_per_mu): μ under the feet, and the cap's slope.
+    mu_contact: torch.Tensor | None = None   # (N,)
+    safe_speed_per_mu: float = 0.0
 
 
 def _body_lin_vel(s: SimState) -> torch.Tensor:
     return quat_rotate_inverse(s.base_quat, s.base_lin_vel)
 
 
+def tracked_lin_vel_command(r: RewardContext) -> torch.Tensor:
+    """The planar velocity the tracking reward asks for: the command, with its speed capped at
+    safe_speed_per_mu × μ_contact when that slope is set (> 0), so that on ice walking slower than
+    the command is not a loss. The policy still sees the full command and must infer the cap from μ."""
+    target = r.commands[:, :2]
+    if r.safe_speed_per_mu <= 0 or r.mu_contact is None:
+        return target
+    cap = r.safe_speed_per_mu * r.mu_contact
+    scale = (cap / target.norm(dim=1).clamp_min(1e-6)).clamp(max=1.0)
+    return target * scale[:, None]
+
+
 def tracking_lin_vel(s: SimState, r: RewardContext) -> torch.Tensor:
-    err = (r.commands[:, :2] - _body_lin_vel(s)[:, :2]).square().sum(dim=1)
+    err = (tracked_lin_vel_command(r) - _body_lin_vel(s)[:, :2]).square().sum(dim=1)
     return torch.exp(-err / r.tracking_sigma)
 
 
