@@ -2,6 +2,7 @@
 measured in the same run on the same preset, with the split between collection and update.
 
     python benchmarks/train_throughput.py [--preset cpu] [--method woi] [--iterations 3]
+        [--set train.ppo.num_learning_epochs=3 ...]   # the same overrides as `woi train --set`
 
 Prints JSON; `ratio` = training steps/s ÷ bare env steps/s (target ≥ 0.6 on the cpu preset).
 """
@@ -16,6 +17,7 @@ import time
 import torch
 
 from woi.configs.presets import experiment
+from woi.rl.cli import apply_overrides
 from woi.rl.trainer import Trainer
 from woi.utils.threads import torch_threads
 
@@ -36,8 +38,10 @@ def main() -> None:
     ap.add_argument("--method", default="woi")
     ap.add_argument("--num-envs", type=int, default=None)
     ap.add_argument("--iterations", type=int, default=3)
+    ap.add_argument("--set", nargs="+", default=[], metavar="PATH=VALUE", help="config overrides, as woi train")
     args = ap.parse_args()
     exp = experiment(args.preset, args.method)
+    apply_overrides(exp, args.set)
     if args.num_envs:
         exp.env.num_envs = args.num_envs
     with tempfile.TemporaryDirectory() as tmp:
@@ -50,7 +54,8 @@ def main() -> None:
     steps = sum(exp.train.num_steps_per_env * exp.env.num_envs for _ in history)
     train_rate = steps / (collect + update)
     print(json.dumps({
-        "preset": args.preset, "method": args.method, "num_envs": exp.env.num_envs,
+        "preset": args.preset, "method": args.method, "num_envs": exp.env.num_envs, "overrides": args.set,
+        "learning_epochs": exp.train.ppo.num_learning_epochs, "mini_batches": exp.train.ppo.num_mini_batches,
         "steps_per_iteration": exp.train.num_steps_per_env * exp.env.num_envs,
         "train_env_steps_per_s": round(train_rate, 1),
         "collection_env_steps_per_s": round(steps / collect, 1),
