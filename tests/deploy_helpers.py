@@ -20,16 +20,16 @@ def _locked(base: Path, name: str, make) -> Path:
     return base
 
 
-def tiny_checkpoint(tmp_path_factory) -> Path:
-    """A cpu/woi checkpoint after one PPO iteration of 8 envs × 4 steps: the real network and
+def tiny_checkpoint(tmp_path_factory, preset: str = "cpu") -> Path:
+    """A `preset`/woi checkpoint after one PPO iteration of 8 envs × 4 steps: the real network and
     config of the preset, untrained (deployment tests check plumbing, not walking)."""
-    base = tmp_path_factory.getbasetemp() / "woi_tiny_policy"
+    base = tmp_path_factory.getbasetemp() / ("woi_tiny_policy" if preset == "cpu" else f"woi_tiny_policy_{preset}")
 
     def make() -> None:
         from woi.configs.presets import experiment
         from woi.rl.trainer import Trainer
 
-        exp = experiment("cpu", "woi")
+        exp = experiment(preset, "woi")
         exp.env.num_envs = 8
         exp.train.num_steps_per_env = 4
         exp.train.save_interval = 1

@@ -29,14 +29,21 @@ def ckpt(tmp_path_factory):
     return tiny_checkpoint(tmp_path_factory)
 
 
-def test_runtime_observations_equal_the_training_env(ckpt):
+@pytest.fixture(scope="module")
+def waist_ckpt(tmp_path_factory):
+    return tiny_checkpoint(tmp_path_factory, preset="cpu_waist")
+
+
+@pytest.mark.parametrize("which", ["ckpt", "waist_ckpt"])
+def test_runtime_observations_equal_the_training_env(which, request):
     """The runtime, fed the env's state, command and μ_pred, builds exactly the env's actor inputs
-    at every step (histories, gait clock, last action included), and its actions drive the env."""
+    at every step (histories, gait clock, last action included), and its actions drive the env —
+    for the legs preset and for the legs + waist yaw one."""
     from woi.envs.locomotion import LocomotionEnv
     from woi.eval.config import EvalConfig
     from woi.eval.runner import eval_env_config
 
-    policy = load_policy(ckpt)
+    policy = load_policy(request.getfixturevalue(which))
     env_cfg = eval_env_config(policy.exp.env, EvalConfig(episodes=1, scenarios=("mu=1.0",)), num_envs=1)
     env_cfg.observations.noise = False          # the runtime adds none: its sensors are real
     env = LocomotionEnv(env_cfg)
@@ -78,6 +85,19 @@ def test_torch_and_onnx_backends_act_alike(ckpt, tmp_path_factory):
         oa, ob_ = a.step(s, cmd, mu), b.step(s, cmd, mu)
         np.testing.assert_allclose(oa.actions, ob_.actions, atol=1e-5)
         np.testing.assert_allclose(oa.mu_est, ob_.mu_est, atol=1e-5)
+
+
+def test_waist_policy_drives_the_g1_motor_slots_of_its_joints(waist_ckpt):
+    """A cpu_waist policy (13 joints) maps onto the 29 G1 motors by name: the legs at 0–11 and the
+    waist yaw at 12, in the G1's motor order, with the policy's own gains there."""
+    from woi.assets.g1 import G1_JOINTS
+    from woi.deploy.real import robot_config_for
+
+    spec, _ = load_runtime_policy(waist_ckpt, "torch")
+    assert spec.num_joints == 13 and spec.joint_names[-1] == "waist_yaw_joint"
+    robot, index = robot_config_for(spec)
+    assert list(index) == [G1_JOINTS.index(n) for n in spec.joint_names] == list(range(13))
+    np.testing.assert_allclose(robot.kp[index], spec.kp)
 
 
 def test_state_from_robot_selects_joints_and_builds_torques():
