@@ -10,6 +10,7 @@ success 0 or 1).
 
 from __future__ import annotations
 
+import contextlib
 import copy
 from dataclasses import dataclass, replace
 
@@ -32,6 +33,7 @@ from woi.eval.metrics import (
 )
 from woi.eval.scenarios import Scenario
 from woi.rl.policy import LoadedPolicy
+from woi.utils.threads import torch_threads
 
 EVAL_DOMAIN_RAND = DomainRandConfig(added_base_mass=(0.0, 0.0), base_com_shift=0.0, motor_strength=(1.0, 1.0),
                                     push_interval_s=1e9, push_max_vel=0.0, init_joint_noise=0.05,
@@ -123,7 +125,15 @@ def run_scenario(env: LocomotionEnv, policy: LoadedPolicy, scenario: Scenario, e
 
 def evaluate_policy(policy: LoadedPolicy, cfg: EvalConfig, num_envs: int = 100,
                     show_progress: bool = True, nthread: int | None = None) -> dict[str, ScenarioRun]:
-    """Every scenario of `cfg` on `cfg.episodes` episodes; returns runs by scenario name."""
+    """Every scenario of `cfg` on `cfg.episodes` episodes; returns runs by scenario name. `nthread`
+    (MuJoCo's threads) bounds the policy's torch threads too: beside other work, torch's idle threads
+    spinning on a busy core slowed one-thread evaluations several times over (session 10)."""
+    with torch_threads(nthread) if nthread else contextlib.nullcontext():
+        return _evaluate_policy(policy, cfg, num_envs, show_progress, nthread)
+
+
+def _evaluate_policy(policy: LoadedPolicy, cfg: EvalConfig, num_envs: int, show_progress: bool,
+                     nthread: int | None) -> dict[str, ScenarioRun]:
     _check_preset(policy, cfg)
     scenarios = cfg.resolved_scenarios()
     env = LocomotionEnv(eval_env_config(policy.exp.env, cfg, min(num_envs, cfg.episodes), nthread))
