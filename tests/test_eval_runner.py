@@ -75,6 +75,20 @@ def test_results_do_not_depend_on_the_physics_threads(checkpoint):
     np.testing.assert_array_equal(runs[0].foot_speed, runs[1].foot_speed)   # NaN (no contact) equals NaN
 
 
+def test_threads_bound_the_policy_torch_threads_during_evaluation(checkpoint, monkeypatch):
+    import woi.eval.runner as runner
+    policy = load_policy(checkpoint)
+    seen = []
+    original = runner.run_scenario
+    monkeypatch.setattr(runner, "run_scenario",
+                        lambda *a, **k: seen.append(torch.get_num_threads()) or original(*a, **k))
+    before = torch.get_num_threads()
+    cfg = EvalConfig(episodes=1, scenarios=("mu=1.0",), thresholds=SHORT)
+    evaluate_policy(policy, cfg, num_envs=1, show_progress=False, nthread=1)
+    evaluate_policy(policy, cfg, num_envs=1, show_progress=False)
+    assert seen == [1, before] and torch.get_num_threads() == before
+
+
 def test_progress_bar_counts_whole_episodes(checkpoint):
     policy = load_policy(checkpoint)
     cfg = EvalConfig(episodes=3, scenarios=("mu=1.0",), thresholds=SHORT)
