@@ -44,7 +44,7 @@ def _sim2sim(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)   # batch-1 inference: more threads only add hand-over time
     checkpoint = _checkpoint(args.checkpoint)
     cfg = Sim2SimConfig(scenario=args.scenario, episodes=args.episodes, physics=args.physics, seed=args.seed,
-                        realtime=args.realtime, command=tuple(args.command))
+                        realtime=args.realtime, command=tuple(args.command), speed_governor=args.speed_governor)
     rows, loops = [], {}
     for k, name in enumerate(args.predictor):
         sim = build_sim2sim(str(checkpoint), cfg, predictor=name, backend=args.backend,
@@ -89,8 +89,8 @@ def _real(args: argparse.Namespace) -> int:
     checkpoint = _checkpoint(args.checkpoint)
     spec, policy = load_runtime_policy(checkpoint, args.backend)
     cfg = RealConfig(interface=args.interface, domain_id=args.domain_id, command_source=args.command_source,
-                     command=tuple(args.command), hold_s=args.hold, max_seconds=args.max_seconds,
-                     fixed_mu=args.mu, ramp_s=args.ramp, zero_torque_s=args.zero_torque)
+                     command=tuple(args.command), speed_governor=args.speed_governor, hold_s=args.hold,
+                     max_seconds=args.max_seconds, fixed_mu=args.mu, ramp_s=args.ramp, zero_torque_s=args.zero_torque)
     predictor = None
     if args.mu is None:
         from woi.perception.base import make_predictor  # noqa: PLC0415
@@ -110,6 +110,10 @@ def _real(args: argparse.Namespace) -> int:
     return 0
 
 
+GOVERNOR_HELP = ("friction-aware speed governor (not the paper's method): cap the command's speed at "
+                 "K × μ_pred m/s, e.g. 7 → 0.7 m/s on μ = 0.1 (default 0: off)")
+
+
 def register(sub) -> None:
     d = sub.add_parser("deploy", help="the on-robot runtime: sim2sim in MuJoCo or the real G1")
     dsub = d.add_subparsers(dest="deploy_command", metavar="TARGET")
@@ -127,6 +131,7 @@ def register(sub) -> None:
                    help="full: full collision, dt 0.005×4 (default); policy: the policy's training physics")
     s.add_argument("--backend", choices=("torch", "onnx"), default="torch")
     s.add_argument("--command", type=float, nargs=3, default=[1.0, 0.0, 0.0], metavar=("VX", "VY", "WZ"))
+    s.add_argument("--speed-governor", type=float, default=0.0, metavar="K", help=GOVERNOR_HELP)
     s.add_argument("--realtime", action="store_true", help="hold 50 Hz on the wall clock, predictor in its thread")
     s.add_argument("--mp4", default=None, help="also render episode 0 of the first predictor to this file")
     s.add_argument("--fps", type=float, default=25.0)
@@ -146,6 +151,7 @@ def register(sub) -> None:
     r.add_argument("--command-source", choices=("gamepad", "fixed"), default="gamepad")
     r.add_argument("--command", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar=("VX", "VY", "WZ"),
                    help="the fixed command (command-source fixed)")
+    r.add_argument("--speed-governor", type=float, default=0.0, metavar="K", help=GOVERNOR_HELP)
     r.add_argument("--camera", default=None, help="camera device or video file for the predictor, e.g. /dev/video4")
     r.add_argument("--predictor", choices=("cnn", "qwen_lora"), default="cnn")
     r.add_argument("--predictor-checkpoint", default=None)

@@ -38,6 +38,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from woi.deploy.governor import SpeedGovernor
 from woi.deploy.rate import FixedRateLoop, RateConfig
 from woi.deploy.robot_config import RobotState
 from woi.envs import observations as ob
@@ -232,13 +233,14 @@ class StepOutput:
 class PolicyRuntime:
     """One robot, one policy: `reset()` at the start of an episode, `step(...)` once per tick."""
 
-    def __init__(self, spec: RuntimeSpec, policy: PolicyBackend):
+    def __init__(self, spec: RuntimeSpec, policy: PolicyBackend, governor: SpeedGovernor | None = None):
         missing = [g for g in policy.input_names if g not in spec.input_shapes]
         if missing:
             raise ValueError(f"policy wants input groups {missing} the spec does not describe "
                              f"(spec has {list(spec.input_groups)})")
         self.spec = spec
         self.policy = policy
+        self.governor = governor      # None: the operator's command as given
         j = spec.num_joints
         self._default = torch.tensor(spec.default_joint_pos, dtype=torch.float32)
         self._effort = torch.tensor(spec.effort_limit, dtype=torch.float32)
@@ -258,10 +260,13 @@ class PolicyRuntime:
 
     def context(self, command, mu_pred: float) -> ob.TaskContext:
         s = self.spec
+        commands = torch.as_tensor(np.asarray(command, dtype=np.float32).reshape(1, 3))
+        if self.governor is not None:   # on the predictor's μ, whether or not the policy reads it
+            commands = self.governor.limit(commands, torch.tensor([float(mu_pred)]))
         if not s.mu_pred_enabled:
             mu_pred = s.mu_pred_disabled_value     # the w/o-VLM policies trained with a constant
         return ob.TaskContext(
-            commands=torch.as_tensor(np.asarray(command, dtype=np.float32).reshape(1, 3)),
+            commands=commands,
             last_actions=self.last_actions, gait_phase=torch.tensor([self.gait_phase()]),
             default_joint_pos=self._default, effort_limit=self._effort,
             mu_pred=torch.tensor([float(mu_pred)]),

@@ -32,3 +32,9 @@ def yaw_quat(yaw: torch.Tensor) -> torch.Tensor:
 
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
     return torch.remainder(a + torch.pi, 2 * torch.pi) - torch.pi
+
+
+def cap_planar_speed(xy: torch.Tensor, limit: torch.Tensor) -> torch.Tensor:
+    """(N, 2) velocities scaled down, direction kept, so that each norm is at most `limit` (N,)."""
+    scale = (limit / xy.norm(dim=1).clamp_min(1e-6)).clamp(max=1.0)
+    return xy * scale[:, None]

@@ -67,6 +67,9 @@ class LocomotionEnv(VecEnv):
         self.mu_contact = torch.ones(n)
         self.oracle = fr.OraclePredictor(cfg.oracle, n, self.dt, self.gen)
         self.field_sampler: FieldSampler | None = None    # None: the training draw (friction.sample_fields)
+        # (commands, μ_pred) -> the commands the policy observes; None: the commands as drawn. Set by an
+        # evaluation of a governed deployment (woi.deploy.governor); rewards always read self.commands.
+        self.command_limiter = None
         self.start_x_range = cfg.start_x
         ocfg = cfg.observations
         self.obs_history = History(n, (3, j), ocfg.history_length)
@@ -267,7 +270,9 @@ class LocomotionEnv(VecEnv):
     def task_context(self, s: SimState) -> ob.TaskContext:
         oc = self.cfg.observations
         return ob.TaskContext(
-            commands=self.commands, last_actions=self.actions, gait_phase=self._gait_phase(),
+            commands=self.commands if self.command_limiter is None else self.command_limiter(
+                self.commands, self.oracle.value),
+            last_actions=self.actions, gait_phase=self._gait_phase(),
             default_joint_pos=self.default_joint_pos, effort_limit=self.effort_limit,
             mu_pred=self.oracle.value, mu_contact=self.mu_contact,
             command_scale=torch.tensor(oc.command_scale), ang_vel_scale=oc.ang_vel_scale,

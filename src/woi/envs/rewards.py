@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from woi.envs.geometry import quat_rotate_inverse
+from woi.envs.geometry import cap_planar_speed, quat_rotate_inverse
 from woi.sim.base import SimState
 
 
@@ -48,9 +48,7 @@ def tracked_lin_vel_command(r: RewardContext) -> torch.Tensor:
     target = r.commands[:, :2]
     if r.safe_speed_per_mu <= 0 or r.mu_contact is None:
         return target
-    cap = r.safe_speed_per_mu * r.mu_contact
-    scale = (cap / target.norm(dim=1).clamp_min(1e-6)).clamp(max=1.0)
-    return target * scale[:, None]
+    return cap_planar_speed(target, r.safe_speed_per_mu * r.mu_contact)
 
 
 def tracking_lin_vel(s: SimState, r: RewardContext) -> torch.Tensor:

@@ -118,8 +118,13 @@ class EvalConfig:
     command: tuple[float, float, float] = DEFAULT_COMMAND
     seed: int = 0
     thresholds: EvalThresholds = field(default_factory=EvalThresholds)
+    # A governed deployment (woi.deploy.governor, not the paper's protocol): the policy sees the command
+    # with its speed capped at this × μ_pred m/s. 0 = off (the paper's protocol).
+    speed_governor: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.speed_governor) and self.speed_governor >= 0):
+            raise EvalConfigError(f"EvalConfig.speed_governor={self.speed_governor!r} must be >= 0 (0 = off)")
         if not isinstance(self.episodes, int) or self.episodes < 1:
             raise EvalConfigError(f"EvalConfig.episodes={self.episodes!r} must be an integer ≥ 1")
         if len(self.command) != 3 or not all(math.isfinite(float(c)) for c in self.command):
@@ -148,6 +153,9 @@ class EvalConfig:
             + ", ".join(self.scenarios)
             + "."
         )
+        if self.speed_governor > 0:
+            head += (f"\nSpeed governor ON (not the paper's protocol): the policy sees the command's speed capped "
+                     f"at {self.speed_governor:g} × μ_pred m/s.")
         return head + "\n" + self.thresholds.describe()
 
     # --- command line -------------------------------------------------------------------------
@@ -166,6 +174,9 @@ class EvalConfig:
         parser.add_argument("--command", type=float, nargs=3, default=list(d.command),
                             metavar=("VX", "VY", "WZ"), help="velocity command (default 1 0 0)")
         parser.add_argument("--seed", type=int, default=d.seed)
+        parser.add_argument("--speed-governor", type=float, default=d.speed_governor, metavar="K",
+                            help="evaluate a governed deployment: command speed capped at K × μ_pred m/s "
+                                 "(default 0: off, the paper's protocol)")
         parser.add_argument("--v-slip", type=float, default=t.slip_speed_mps,
                             help=f"slip speed threshold in m/s (default {t.slip_speed_mps})")
         parser.add_argument("--contact-force", type=float, default=t.contact_force_n,
@@ -188,5 +199,6 @@ class EvalConfig:
             scenarios=tuple(args.scenarios),
             command=tuple(args.command),
             seed=args.seed,
+            speed_governor=args.speed_governor,
             thresholds=thresholds,
         )

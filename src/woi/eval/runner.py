@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from woi.deploy.governor import SpeedGovernor
 from woi.envs.config import CommandConfig, DomainRandConfig, EnvConfig
 from woi.envs.friction import field_from_segments
 from woi.envs.geometry import quat_rotate_inverse
@@ -137,6 +138,8 @@ def _evaluate_policy(policy: LoadedPolicy, cfg: EvalConfig, num_envs: int, show_
     _check_preset(policy, cfg)
     scenarios = cfg.resolved_scenarios()
     env = LocomotionEnv(eval_env_config(policy.exp.env, cfg, min(num_envs, cfg.episodes), nthread))
+    if cfg.speed_governor > 0:
+        env.command_limiter = SpeedGovernor(cfg.speed_governor).limit
     runs: dict[str, ScenarioRun] = {}
     with tqdm(total=cfg.episodes * len(scenarios), unit="ep", disable=not show_progress,
               desc=f"eval {policy.exp.method}",
