@@ -20,7 +20,7 @@ def test_governor_caps_planar_speed_by_mu_and_passes_yaw_rate():
     expected = torch.tensor([[0.7, 0.0, 0.3], [1.0, 0.0, 0.3], [0.0, -0.2, 0.0], [0.42, 0.56, 0.0]])
     torch.testing.assert_close(out, expected)
     torch.testing.assert_close(cmd[0], torch.tensor([1.0, 0.0, 0.3]))   # the input is not modified
-    assert governor_from(0.0) is None and governor_from(7.0) == SpeedGovernor(7.0)
+    assert governor_from(0.0) is None and governor_from(7.0, 0.5) == SpeedGovernor(7.0, 0.5)
 
 
 @pytest.mark.parametrize("kwargs", [dict(speed_per_mu=0.0), dict(speed_per_mu=-1.0),
@@ -74,7 +74,8 @@ def test_eval_config_carries_the_governor_and_says_so():
     from woi.eval.config import EvalConfig, EvalConfigError
 
     assert "governor" not in EvalConfig(episodes=1).describe()
-    cfg = EvalConfig(episodes=1, speed_governor=7.0)
-    assert "Speed governor ON" in cfg.describe() and cfg.to_dict()["speed_governor"] == 7.0
+    cfg = EvalConfig(episodes=1, speed_governor=7.0, speed_governor_min=0.7)
+    assert "Speed governor ON" in cfg.describe() and "0.7 m/s" in cfg.describe()
+    assert cfg.to_dict()["speed_governor"] == 7.0 and cfg.to_dict()["speed_governor_min"] == 0.7
     with pytest.raises(EvalConfigError, match="speed_governor"):
         EvalConfig(episodes=1, speed_governor=-1.0)

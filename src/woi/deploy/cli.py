@@ -44,7 +44,8 @@ def _sim2sim(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)   # batch-1 inference: more threads only add hand-over time
     checkpoint = _checkpoint(args.checkpoint)
     cfg = Sim2SimConfig(scenario=args.scenario, episodes=args.episodes, physics=args.physics, seed=args.seed,
-                        realtime=args.realtime, command=tuple(args.command), speed_governor=args.speed_governor)
+                        realtime=args.realtime, command=tuple(args.command), speed_governor=args.speed_governor,
+                        speed_governor_min=args.governor_min_speed)
     rows, loops = [], {}
     for k, name in enumerate(args.predictor):
         sim = build_sim2sim(str(checkpoint), cfg, predictor=name, backend=args.backend,
@@ -89,7 +90,8 @@ def _real(args: argparse.Namespace) -> int:
     checkpoint = _checkpoint(args.checkpoint)
     spec, policy = load_runtime_policy(checkpoint, args.backend)
     cfg = RealConfig(interface=args.interface, domain_id=args.domain_id, command_source=args.command_source,
-                     command=tuple(args.command), speed_governor=args.speed_governor, hold_s=args.hold,
+                     command=tuple(args.command), speed_governor=args.speed_governor,
+                     speed_governor_min=args.governor_min_speed, hold_s=args.hold,
                      max_seconds=args.max_seconds, fixed_mu=args.mu, ramp_s=args.ramp, zero_torque_s=args.zero_torque)
     predictor = None
     if args.mu is None:
@@ -112,6 +114,7 @@ def _real(args: argparse.Namespace) -> int:
 
 GOVERNOR_HELP = ("friction-aware speed governor (not the paper's method): cap the command's speed at "
                  "K × μ_pred m/s, e.g. 7 → 0.7 m/s on μ = 0.1 (default 0: off)")
+GOVERNOR_MIN_HELP = "the governed speed never drops below V m/s (default 0)"
 
 
 def register(sub) -> None:
@@ -132,6 +135,7 @@ def register(sub) -> None:
     s.add_argument("--backend", choices=("torch", "onnx"), default="torch")
     s.add_argument("--command", type=float, nargs=3, default=[1.0, 0.0, 0.0], metavar=("VX", "VY", "WZ"))
     s.add_argument("--speed-governor", type=float, default=0.0, metavar="K", help=GOVERNOR_HELP)
+    s.add_argument("--governor-min-speed", type=float, default=0.0, metavar="V", help=GOVERNOR_MIN_HELP)
     s.add_argument("--realtime", action="store_true", help="hold 50 Hz on the wall clock, predictor in its thread")
     s.add_argument("--mp4", default=None, help="also render episode 0 of the first predictor to this file")
     s.add_argument("--fps", type=float, default=25.0)
@@ -152,6 +156,7 @@ def register(sub) -> None:
     r.add_argument("--command", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar=("VX", "VY", "WZ"),
                    help="the fixed command (command-source fixed)")
     r.add_argument("--speed-governor", type=float, default=0.0, metavar="K", help=GOVERNOR_HELP)
+    r.add_argument("--governor-min-speed", type=float, default=0.0, metavar="V", help=GOVERNOR_MIN_HELP)
     r.add_argument("--camera", default=None, help="camera device or video file for the predictor, e.g. /dev/video4")
     r.add_argument("--predictor", choices=("cnn", "qwen_lora"), default="cnn")
     r.add_argument("--predictor-checkpoint", default=None)

@@ -35,6 +35,6 @@ class SpeedGovernor:
         return out
 
 
-def governor_from(speed_per_mu: float) -> SpeedGovernor | None:
-    """The governor of a `--speed-governor K` flag: None for K = 0 (off)."""
-    return SpeedGovernor(speed_per_mu) if speed_per_mu else None
+def governor_from(speed_per_mu: float, min_speed: float = 0.0) -> SpeedGovernor | None:
+    """The governor of the `--speed-governor K --governor-min-speed V` flags: None for K = 0 (off)."""
+    return SpeedGovernor(speed_per_mu, min_speed) if speed_per_mu else None

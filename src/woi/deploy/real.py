@@ -47,6 +47,7 @@ class RealConfig:
     command_source: str = "gamepad"            # "gamepad" or "fixed"
     command: tuple[float, float, float] = (0.0, 0.0, 0.0)   # the fixed command / before the gamepad
     speed_governor: float = 0.0   # > 0: command speed capped at this × μ_pred m/s (woi.deploy.governor)
+    speed_governor_min: float = 0.0   # m/s: the governed speed never drops below this
     state_wait_s: float = 5.0                  # how long to wait for the first LowState_
     zero_torque_s: float = 1.0                 # start sequence (unitree_rl_gym: 2 s ramp)
     ramp_s: float = 2.0
@@ -234,7 +235,7 @@ def run_real(spec: RuntimeSpec, policy, cfg: RealConfig, predictor=None, camera:
                 return fixed
 
             real = RealRobot(bridge, safety, spec, robot_cfg, index, clock=bridge.clock)
-            runtime = PolicyRuntime(spec, policy, governor_from(cfg.speed_governor))
+            runtime = PolicyRuntime(spec, policy, governor_from(cfg.speed_governor, cfg.speed_governor_min))
             t_end = None if cfg.max_seconds is None else bridge.clock() + cfg.max_seconds
 
             def stop() -> bool:

@@ -112,6 +112,7 @@ class Sim2SimConfig:
     realtime: bool = False
     stop_on_fall: bool = True                               # end an episode at its first fall
     speed_governor: float = 0.0   # > 0: command speed capped at this × μ_pred m/s (woi.deploy.governor)
+    speed_governor_min: float = 0.0   # m/s: the governed speed never drops below this
     seed: int = 0
     thresholds: EvalThresholds = field(default_factory=EvalThresholds)
 
@@ -461,7 +462,7 @@ class Sim2Sim:
         self.scene_cfg = full_fidelity(scene_cfg) if cfg.physics == "full" else scene_cfg
         self.robot = SimRobot(self.scene_cfg, cfg.camera_size, cfg.texture_size, tracking_size,
                               spec.sensor_noise if cfg.sensor_noise else None, cfg.camera_hides_robot, cfg.seed)
-        self.runtime = PolicyRuntime(spec, policy, governor_from(cfg.speed_governor))
+        self.runtime = PolicyRuntime(spec, policy, governor_from(cfg.speed_governor, cfg.speed_governor_min))
         self.predictor_name = predictor
         self.predictor, self.truth = make_predictor(predictor, self.robot, mu_meta or {}, cfg.seed,
                                                     predictor_checkpoint)

@@ -121,10 +121,13 @@ class EvalConfig:
     # A governed deployment (woi.deploy.governor, not the paper's protocol): the policy sees the command
     # with its speed capped at this × μ_pred m/s. 0 = off (the paper's protocol).
     speed_governor: float = 0.0
+    speed_governor_min: float = 0.0     # m/s: the governed speed never drops below this
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed_governor) and self.speed_governor >= 0):
             raise EvalConfigError(f"EvalConfig.speed_governor={self.speed_governor!r} must be >= 0 (0 = off)")
+        if not (math.isfinite(self.speed_governor_min) and self.speed_governor_min >= 0):
+            raise EvalConfigError(f"EvalConfig.speed_governor_min={self.speed_governor_min!r} must be >= 0")
         if not isinstance(self.episodes, int) or self.episodes < 1:
             raise EvalConfigError(f"EvalConfig.episodes={self.episodes!r} must be an integer ≥ 1")
         if len(self.command) != 3 or not all(math.isfinite(float(c)) for c in self.command):
@@ -155,7 +158,7 @@ class EvalConfig:
         )
         if self.speed_governor > 0:
             head += (f"\nSpeed governor ON (not the paper's protocol): the policy sees the command's speed capped "
-                     f"at {self.speed_governor:g} × μ_pred m/s.")
+                     f"at {self.speed_governor:g} × μ_pred m/s, never below {self.speed_governor_min:g} m/s.")
         return head + "\n" + self.thresholds.describe()
 
     # --- command line -------------------------------------------------------------------------
@@ -177,6 +180,8 @@ class EvalConfig:
         parser.add_argument("--speed-governor", type=float, default=d.speed_governor, metavar="K",
                             help="evaluate a governed deployment: command speed capped at K × μ_pred m/s "
                                  "(default 0: off, the paper's protocol)")
+        parser.add_argument("--governor-min-speed", type=float, default=d.speed_governor_min, metavar="V",
+                            help="the governed speed never drops below V m/s (default 0)")
         parser.add_argument("--v-slip", type=float, default=t.slip_speed_mps,
                             help=f"slip speed threshold in m/s (default {t.slip_speed_mps})")
         parser.add_argument("--contact-force", type=float, default=t.contact_force_n,
@@ -200,5 +205,6 @@ class EvalConfig:
             command=tuple(args.command),
             seed=args.seed,
             speed_governor=args.speed_governor,
+            speed_governor_min=args.governor_min_speed,
             thresholds=thresholds,
         )

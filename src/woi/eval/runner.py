@@ -139,7 +139,7 @@ def _evaluate_policy(policy: LoadedPolicy, cfg: EvalConfig, num_envs: int, show_
     scenarios = cfg.resolved_scenarios()
     env = LocomotionEnv(eval_env_config(policy.exp.env, cfg, min(num_envs, cfg.episodes), nthread))
     if cfg.speed_governor > 0:
-        env.command_limiter = SpeedGovernor(cfg.speed_governor).limit
+        env.command_limiter = SpeedGovernor(cfg.speed_governor, cfg.speed_governor_min).limit
     runs: dict[str, ScenarioRun] = {}
     with tqdm(total=cfg.episodes * len(scenarios), unit="ep", disable=not show_progress,
               desc=f"eval {policy.exp.method}",
