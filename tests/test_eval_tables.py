@@ -305,6 +305,8 @@ def test_eval_tables_only_rewrites_the_tables_from_the_results_files(tmp_path):
     # results_woi.json would be replaced; the copied-in wo_vlm file would not)
     with pytest.raises(SystemExit, match="results_wo_vlm.json was evaluated with thresholds"):
         main(["eval", "--out", str(tmp_path), "--v-slip", "0.3", "--episodes", "1", "--scenarios", "mu=1.0"])
+    with pytest.raises(SystemExit, match="speed governor .* pass the same governor flags"):
+        main(["eval", "--tables-only", "--out", str(tmp_path), "--speed-governor", "7"])
     with pytest.raises(SystemExit, match="drop the checkpoints"):
         main(["eval", "--tables-only", "--out", str(tmp_path), "some.pt"])
     with pytest.raises(SystemExit, match="no results_"):

@@ -186,7 +186,8 @@ class RewardConfig:
     only_positive: bool = True      # unitree_rl_gym clips the total at 0
     # Friction-aware speed target (this project's; 0 = the paper's plain tracking): tracking_lin_vel
     # asks for at most this × μ_contact m/s, e.g. 4.0 → 0.4 m/s on μ = 0.1, the full 1 m/s from μ = 0.25.
-    # Measured motive: the shipped policy survives μ = 0.1 more often under a slower command (TRAINING.md).
+    # Measured motive: the shipped policy survives μ = 0.1 more often under a slower command (TRAINING.md
+    # item 30); fine-tunes with it did not slow the walk on ice (item 31).
     safe_speed_per_mu: float = 0.0
 
     def validate(self, known_terms) -> None:

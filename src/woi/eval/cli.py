@@ -29,13 +29,13 @@ def _eval(args: argparse.Namespace) -> int:
         files = sorted(out.glob("results_*.json"))
         if not files:
             raise SystemExit(f"--tables-only: no results_*.json in {out}")
-        _check_thresholds(out, cfg)
+        _check_protocol(out, cfg)
         return _write_tables_and_plots(out, cfg, traces={})
     from woi.rl.policy import load_policy  # noqa: PLC0415 — heavy imports after argument checks
     checkpoints = args.checkpoints or [str(SHIPPED_POLICY)]
     policies = [load_policy(c, expect_preset=args.preset) for c in checkpoints]
     keys = [canonical_method(p.exp.method) or p.exp.method for p in policies]   # results_<key>.json
-    _check_thresholds(Path(args.out), cfg, replaced=set(keys))
+    _check_protocol(Path(args.out), cfg, replaced=set(keys))
     from woi.eval import plots, tables  # noqa: PLC0415
     from woi.eval.runner import evaluate_policy  # noqa: PLC0415
 
@@ -60,17 +60,23 @@ def _eval(args: argparse.Namespace) -> int:
     return _write_tables_and_plots(out, cfg, traces)
 
 
-def _check_thresholds(out: Path, cfg: EvalConfig, replaced: set[str] = frozenset()) -> None:
-    """The tables join every results_*.json in `out` under one set of thresholds: refuse a file that
-    used others (before any simulation), unless this call is about to replace it."""
+def _check_protocol(out: Path, cfg: EvalConfig, replaced: set[str] = frozenset()) -> None:
+    """The tables join every results_*.json in `out` under one protocol (thresholds, speed governor):
+    refuse a file that used another (before any simulation), unless this call is about to replace it."""
     from woi.eval.tables import results_metadata  # noqa: PLC0415
     for f in sorted(out.glob("results_*.json")):
         if f.stem.removeprefix("results_") in replaced:
             continue
-        used = results_metadata(f)[0].get("eval", {}).get("thresholds")
+        used_eval = results_metadata(f)[0].get("eval", {})
+        used = used_eval.get("thresholds")
         if used is not None and used != cfg.thresholds.to_dict():
             raise SystemExit(f"{f} was evaluated with thresholds {used}, not {cfg.thresholds.to_dict()}: "
                              "pass the same threshold flags, or write to another --out")
+        governor = (used_eval.get("speed_governor", 0.0), used_eval.get("speed_governor_min", 0.0))
+        if governor != (cfg.speed_governor, cfg.speed_governor_min):
+            raise SystemExit(f"{f} was evaluated with speed governor (K, min speed) = {governor}, not "
+                             f"{(cfg.speed_governor, cfg.speed_governor_min)}: a table joins one protocol; "
+                             "pass the same governor flags, or write to another --out")
 
 
 def _write_tables_and_plots(out: Path, cfg: EvalConfig, traces: dict) -> int:
@@ -81,6 +87,9 @@ def _write_tables_and_plots(out: Path, cfg: EvalConfig, traces: dict) -> int:
     result_files = sorted(out.glob("results_*.json"))
     all_results = tables.load_results(*result_files)
     note = tables.budget_note(*result_files)
+    if cfg.speed_governor > 0:   # _check_protocol made every file agree with cfg
+        note = (f"Speed governor ON, not the paper's protocol: command speed capped at {cfg.speed_governor:g} × "
+                f"μ_pred m/s, never below {cfg.speed_governor_min:g} m/s. " + (note or ""))
     paths = tables.write_table2(out, all_results, cfg.thresholds, note=note)
     if any(m in all_results for m in ("wo_vlm", "wo_estimator", "wo_both", "woi_1dcnn", "woi_lstm")):
         paths.update({f"table3_{k}": v for k, v in
