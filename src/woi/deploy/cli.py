@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -38,14 +39,16 @@ def summary_table(rows: list[dict]) -> str:
 def _sim2sim(args: argparse.Namespace) -> int:
     import torch  # noqa: PLC0415
 
+    from woi.deploy.governor import governor_from  # noqa: PLC0415
+
     # sim2sim imports woi.sim.render (it picks the GL backend) before mujoco
     from woi.deploy.sim2sim import Sim2SimConfig, build_sim2sim  # noqa: PLC0415
 
     torch.set_num_threads(args.threads)   # batch-1 inference: more threads only add hand-over time
     checkpoint = _checkpoint(args.checkpoint)
     cfg = Sim2SimConfig(scenario=args.scenario, episodes=args.episodes, physics=args.physics, seed=args.seed,
-                        realtime=args.realtime, command=tuple(args.command), speed_governor=args.speed_governor,
-                        speed_governor_min=args.governor_min_speed)
+                        realtime=args.realtime, command=tuple(args.command),
+                        governor=governor_from(args.speed_governor, args.governor_min_speed))
     rows, loops = [], {}
     for k, name in enumerate(args.predictor):
         sim = build_sim2sim(str(checkpoint), cfg, predictor=name, backend=args.backend,
@@ -78,20 +81,26 @@ def _sim2sim(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps({"config": {"checkpoint": str(checkpoint), "backend": args.backend,
                                                           **{k: v for k, v in vars(cfg).items() if k != "thresholds"}},
                                                "thresholds": cfg.thresholds.to_dict(), "results": rows,
-                                               "loops": loops}, indent=2, default=str))
+                                               "loops": loops}, indent=2, default=_json_value))
         print(f"wrote {args.json}")
     return 0
 
 
+def _json_value(value):
+    """JSON for what json cannot write: a dataclass (the speed governor) as its fields, the rest as text."""
+    return dataclasses.asdict(value) if dataclasses.is_dataclass(value) else str(value)
+
+
 def _real(args: argparse.Namespace) -> int:
+    from woi.deploy.governor import governor_from  # noqa: PLC0415
     from woi.deploy.real import RealConfig, run_real  # noqa: PLC0415
     from woi.deploy.runtime import load_runtime_policy  # noqa: PLC0415
 
     checkpoint = _checkpoint(args.checkpoint)
     spec, policy = load_runtime_policy(checkpoint, args.backend)
     cfg = RealConfig(interface=args.interface, domain_id=args.domain_id, command_source=args.command_source,
-                     command=tuple(args.command), speed_governor=args.speed_governor,
-                     speed_governor_min=args.governor_min_speed, hold_s=args.hold,
+                     command=tuple(args.command),
+                     governor=governor_from(args.speed_governor, args.governor_min_speed), hold_s=args.hold,
                      max_seconds=args.max_seconds, fixed_mu=args.mu, ramp_s=args.ramp, zero_torque_s=args.zero_torque)
     predictor = None
     if args.mu is None:

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from woi.deploy.governor import governor_from
+from woi.deploy.governor import SpeedGovernor
 from woi.deploy.rate import FixedRateLoop, RateConfig
 from woi.deploy.robot_config import G1RobotConfig, JointCommand, g1_robot_config
 from woi.deploy.runtime import ControlLoop, LoopReport, PolicyRuntime, RuntimeSpec, state_from_robot
@@ -46,8 +46,7 @@ class RealConfig:
     lowstate_topic: str = "rt/lowstate"
     command_source: str = "gamepad"            # "gamepad" or "fixed"
     command: tuple[float, float, float] = (0.0, 0.0, 0.0)   # the fixed command / before the gamepad
-    speed_governor: float = 0.0   # > 0: command speed capped at this × μ_pred m/s (woi.deploy.governor)
-    speed_governor_min: float = 0.0   # m/s: the governed speed never drops below this
+    governor: SpeedGovernor | None = None   # friction-aware speed limit on the command (None: off)
     state_wait_s: float = 5.0                  # how long to wait for the first LowState_
     zero_torque_s: float = 1.0                 # start sequence (unitree_rl_gym: 2 s ramp)
     ramp_s: float = 2.0
@@ -235,7 +234,7 @@ def run_real(spec: RuntimeSpec, policy, cfg: RealConfig, predictor=None, camera:
                 return fixed
 
             real = RealRobot(bridge, safety, spec, robot_cfg, index, clock=bridge.clock)
-            runtime = PolicyRuntime(spec, policy, governor_from(cfg.speed_governor, cfg.speed_governor_min))
+            runtime = PolicyRuntime(spec, policy, cfg.governor)
             t_end = None if cfg.max_seconds is None else bridge.clock() + cfg.max_seconds
 
             def stop() -> bool:

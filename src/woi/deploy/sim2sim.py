@@ -52,7 +52,7 @@ from woi.assets import g1, scene  # noqa: E402
 from woi.assets.scene import SceneConfig  # noqa: E402
 from woi.data.surfaces import SURFACES  # noqa: E402
 from woi.data.synthetic import SurfaceLooks, SynthConfig  # noqa: E402
-from woi.deploy.governor import governor_from  # noqa: E402
+from woi.deploy.governor import SpeedGovernor  # noqa: E402
 from woi.deploy.rate import RateConfig  # noqa: E402
 from woi.deploy.runtime import ControlLoop, PolicyRuntime, RuntimeSpec, StepOutput  # noqa: E402
 from woi.envs import observations as ob  # noqa: E402
@@ -111,8 +111,7 @@ class Sim2SimConfig:
     sensor_noise: bool = True                               # the noise the policy trained with
     realtime: bool = False
     stop_on_fall: bool = True                               # end an episode at its first fall
-    speed_governor: float = 0.0   # > 0: command speed capped at this × μ_pred m/s (woi.deploy.governor)
-    speed_governor_min: float = 0.0   # m/s: the governed speed never drops below this
+    governor: SpeedGovernor | None = None   # friction-aware speed limit on the command (None: off)
     seed: int = 0
     thresholds: EvalThresholds = field(default_factory=EvalThresholds)
 
@@ -462,7 +461,7 @@ class Sim2Sim:
         self.scene_cfg = full_fidelity(scene_cfg) if cfg.physics == "full" else scene_cfg
         self.robot = SimRobot(self.scene_cfg, cfg.camera_size, cfg.texture_size, tracking_size,
                               spec.sensor_noise if cfg.sensor_noise else None, cfg.camera_hides_robot, cfg.seed)
-        self.runtime = PolicyRuntime(spec, policy, governor_from(cfg.speed_governor, cfg.speed_governor_min))
+        self.runtime = PolicyRuntime(spec, policy, cfg.governor)
         self.predictor_name = predictor
         self.predictor, self.truth = make_predictor(predictor, self.robot, mu_meta or {}, cfg.seed,
                                                     predictor_checkpoint)

@@ -88,8 +88,7 @@ def _write_tables_and_plots(out: Path, cfg: EvalConfig, traces: dict) -> int:
     all_results = tables.load_results(*result_files)
     note = tables.budget_note(*result_files)
     if cfg.speed_governor > 0:   # _check_protocol made every file agree with cfg
-        note = (f"Speed governor ON, not the paper's protocol: command speed capped at {cfg.speed_governor:g} × "
-                f"μ_pred m/s, never below {cfg.speed_governor_min:g} m/s. " + (note or ""))
+        note = f"{cfg.governor_note()} {note}"
     paths = tables.write_table2(out, all_results, cfg.thresholds, note=note)
     if any(m in all_results for m in ("wo_vlm", "wo_estimator", "wo_both", "woi_1dcnn", "woi_lstm")):
         paths.update({f"table3_{k}": v for k, v in

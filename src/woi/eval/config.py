@@ -157,9 +157,15 @@ class EvalConfig:
             + "."
         )
         if self.speed_governor > 0:
-            head += (f"\nSpeed governor ON (not the paper's protocol): the policy sees the command's speed capped "
-                     f"at {self.speed_governor:g} × μ_pred m/s, never below {self.speed_governor_min:g} m/s.")
+            head += "\n" + self.governor_note()
         return head + "\n" + self.thresholds.describe()
+
+    def governor_note(self) -> str:
+        """One line saying the speed governor is on and how it is set ("" when it is off)."""
+        if self.speed_governor <= 0:
+            return ""
+        return (f"Speed governor ON (not the paper's protocol): the policy sees the command's speed capped "
+                f"at {self.speed_governor:g} × μ_pred m/s, never below {self.speed_governor_min:g} m/s.")
 
     # --- command line -------------------------------------------------------------------------
 

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from woi.deploy.governor import SpeedGovernor
+from woi.deploy.governor import governor_from
 from woi.envs.config import CommandConfig, DomainRandConfig, EnvConfig
 from woi.envs.friction import field_from_segments
 from woi.envs.geometry import quat_rotate_inverse
@@ -138,8 +138,9 @@ def _evaluate_policy(policy: LoadedPolicy, cfg: EvalConfig, num_envs: int, show_
     _check_preset(policy, cfg)
     scenarios = cfg.resolved_scenarios()
     env = LocomotionEnv(eval_env_config(policy.exp.env, cfg, min(num_envs, cfg.episodes), nthread))
-    if cfg.speed_governor > 0:
-        env.command_limiter = SpeedGovernor(cfg.speed_governor, cfg.speed_governor_min).limit
+    governor = governor_from(cfg.speed_governor, cfg.speed_governor_min)
+    if governor is not None:
+        env.command_limiter = governor.limit
     runs: dict[str, ScenarioRun] = {}
     with tqdm(total=cfg.episodes * len(scenarios), unit="ep", disable=not show_progress,
               desc=f"eval {policy.exp.method}",
