@@ -1,5 +1,6 @@
 """Training: repeatable seeds, resume after a kill, the paper preset's smoke run."""
 
+import json
 import os
 import signal
 import subprocess
@@ -222,7 +223,11 @@ def test_shipped_schedule_ends_at_the_shipped_iteration():
         node = got
         for part in path.split("."):
             node = node[part]
-        assert str(node) == value or node == float(value), (path, node, value)
+        try:
+            want = json.loads(value)
+        except json.JSONDecodeError:
+            want = value                  # a bare string, as `--set` takes it
+        assert (list(node) if isinstance(node, tuple) else node) == want, (path, node, value)
     assert overrides_at(SHIPPED_WOI_CPU, shipped["iteration"]) is None
 
 

@@ -21,8 +21,8 @@ class Stage:
     note: str = ""
 
 
-# The lineage of src/woi/checkpoints/cpu_woi.pt (TRAINING.md, sessions 1, 2, 7 and 9), iteration for
-# iteration: 5450 iterations × 256 envs × 24 steps = 33.5M env steps (31.9M at the end of stage 7).
+# The lineage of src/woi/checkpoints/cpu_woi.pt (TRAINING.md, sessions 1, 2, 7, 9 and 11), iteration for
+# iteration: 5700 iterations × 256 envs × 24 steps = 35.0M env steps (33.5M at the end of stage 8).
 SHIPPED_WOI_CPU: tuple[Stage, ...] = (
     Stage(1050, (), "preset defaults: learns to stand"),
     Stage(1825, ("env.rewards.tracking_sigma=0.5", "env.rewards.scales.tracking_lin_vel=1.5",
@@ -34,6 +34,12 @@ SHIPPED_WOI_CPU: tuple[Stage, ...] = (
     Stage(4700, ("train.ppo.entropy_coef=0.002", "train.eval_interval=100"), "less action noise"),
     Stage(5200, ("env.rewards.scales.tracking_ang_vel=1.5",), "yaw tracking x3: ice falls are spin-outs"),
     Stage(5450, ("env.rewards.scales.termination=-300",), "fall penalty x3"),
+    # Every episode on ice, with pushes a third as strong (1 m/s pushes on ice are mostly unrecoverable):
+    # the policy conditions on μ, so ice gains without losing μ ≥ 0.3 (TRAINING.md item 32).
+    Stage(5700, ("env.friction.mu_range=[0.1,0.15]", "env.friction.curriculum_steps=0",
+                 "env.friction.p_uniform=1", "env.friction.p_high_to_low=0", "env.friction.p_low_to_high=0",
+                 "env.friction.p_random_tiles=0", "env.domain_rand.push_max_vel=0.3"),
+          "ice stage: uniform mu in [0.1, 0.15], pushes up to 0.3 m/s"),
 )
 
 @dataclass(frozen=True)
