@@ -55,6 +55,20 @@ def test_field_types_follow_their_probabilities():
     torch.testing.assert_close(freq, torch.tensor([0.4, 0.3, 0.2, 0.1]), atol=0.025, rtol=0)
 
 
+def test_ice_fields_mix_into_the_draw_at_their_share_and_range():
+    cfg = FrictionConfig(p_ice=0.25, ice_range=(0.1, 0.15))          # the other four keep their defaults
+    field, kind = draw(8000, cfg, seed=2)
+    ice = kind == fr.ICE
+    assert abs(ice.float().mean().item() - 0.25 / 1.25) < 0.02
+    assert (field[ice] == field[ice][:, :1]).all()                   # one μ everywhere
+    assert field[ice].min() >= 0.1 and field[ice].max() <= 0.15 and field[ice].max() > 0.145
+    assert field[~ice].max() > 0.9                                    # the rest still spans mu_range
+    # Without the ice type the draw is the one a config from before the field existed makes.
+    torch.testing.assert_close(draw(500, FrictionConfig(), seed=3)[0], draw(500, FrictionConfig(p_ice=0.0), seed=3)[0])
+    with pytest.raises(ValueError, match=r"friction.ice_range.*\(0.0, 0.15\)"):
+        FrictionConfig(p_ice=0.1, ice_range=(0.0, 0.15)).validate()
+
+
 def test_uniform_field_is_one_mu_everywhere():
     field, kind = draw(200, only("uniform"))
     assert (kind == fr.UNIFORM).all()

@@ -68,13 +68,19 @@ class FrictionConfig:
     # How each μ is drawn inside its range: "uniform" (the paper) or "log_uniform", which puts as much
     # mass on [0.1, 0.3] as on [0.3, 1.0] — sliding scales with μ, so ice needs the samples.
     distribution: str = "uniform"
+    # A fifth field type, off by default: one μ everywhere drawn from ice_range, so that an ice share can
+    # be mixed into the general draw (the shipped policy's ice stage trained on ice alone; TRAINING.md 32).
+    p_ice: float = 0.0
+    ice_range: tuple[float, float] = (0.1, 0.15)
 
     def validate(self) -> None:
         lo, hi = self.mu_range
         _check(0.0 <= lo <= hi <= 2.0, "friction.mu_range", self.mu_range, "need 0 <= low <= high <= 2")
-        probs = (self.p_uniform, self.p_high_to_low, self.p_low_to_high, self.p_random_tiles)
+        probs = (self.p_uniform, self.p_high_to_low, self.p_low_to_high, self.p_random_tiles, self.p_ice)
         _check(all(p >= 0 for p in probs) and sum(probs) > 0, "friction.p_*", probs,
                "probabilities must be >= 0 and not all 0")
+        _check(0.0 < self.ice_range[0] <= self.ice_range[1] <= 2.0, "friction.ice_range", self.ice_range,
+               "need 0 < low <= high <= 2")
         _check(0 < self.transition_distance[0] <= self.transition_distance[1],
                "friction.transition_distance", self.transition_distance, "need 0 < low <= high")
         _check(0 < self.segment_length[0] <= self.segment_length[1], "friction.segment_length",

@@ -14,7 +14,7 @@ import torch
 from woi.assets.scene import TileConfig
 from woi.envs.config import FrictionConfig, OracleConfig
 
-UNIFORM, HIGH_TO_LOW, LOW_TO_HIGH, RANDOM_TILES = range(4)
+UNIFORM, HIGH_TO_LOW, LOW_TO_HIGH, RANDOM_TILES, ICE = range(5)
 
 
 def tile_centres(tiles: TileConfig, device=None) -> torch.Tensor:
@@ -47,7 +47,9 @@ def sample_fields(n: int, cfg: FrictionConfig, tiles: TileConfig, start_x: torch
                   generator: torch.Generator, step: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     """Draw n friction fields. Returns (tile μ (n, num_tiles), field type (n,))."""
     lo, hi = mu_low(cfg, step), cfg.mu_range[1]
-    probs = torch.tensor([cfg.p_uniform, cfg.p_high_to_low, cfg.p_low_to_high, cfg.p_random_tiles])
+    weights = [cfg.p_uniform, cfg.p_high_to_low, cfg.p_low_to_high, cfg.p_random_tiles]
+    # The ice type only enters the draw when asked for, so runs without it keep their random stream.
+    probs = torch.tensor(weights + [cfg.p_ice] if cfg.p_ice > 0 else weights)
     kind = torch.multinomial(probs / probs.sum(), n, replacement=True, generator=generator)
     u = lambda *shape: torch.rand(*shape, generator=generator)  # noqa: E731
     log = cfg.distribution == "log_uniform"
@@ -81,6 +83,9 @@ def sample_fields(n: int, cfg: FrictionConfig, tiles: TileConfig, start_x: torch
         values = draw(lo, hi, m, max_segments + 1)
         seg = torch.searchsorted(ends.contiguous(), centres[rnd].contiguous())
         field[rnd] = torch.gather(values, 1, seg.clamp(max=max_segments))
+    if cfg.p_ice > 0:   # one μ everywhere, from ice_range (outside the curriculum's widening range)
+        ice = kind == ICE
+        field[ice] = draw(cfg.ice_range[0], cfg.ice_range[1], int(ice.sum()))[:, None]
     return field, kind
 
 
