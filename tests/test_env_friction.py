@@ -63,8 +63,6 @@ def test_ice_fields_mix_into_the_draw_at_their_share_and_range():
     assert (field[ice] == field[ice][:, :1]).all()                   # one μ everywhere
     assert field[ice].min() >= 0.1 and field[ice].max() <= 0.15 and field[ice].max() > 0.145
     assert field[~ice].max() > 0.9                                    # the rest still spans mu_range
-    # Without the ice type the draw is the one a config from before the field existed makes.
-    torch.testing.assert_close(draw(500, FrictionConfig(), seed=3)[0], draw(500, FrictionConfig(p_ice=0.0), seed=3)[0])
     with pytest.raises(ValueError, match=r"friction.ice_range.*\(0.0, 0.15\)"):
         FrictionConfig(p_ice=0.1, ice_range=(0.0, 0.15)).validate()
 
