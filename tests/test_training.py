@@ -1,6 +1,5 @@
 """Training: repeatable seeds, resume after a kill, the paper preset's smoke run."""
 
-import json
 import os
 import signal
 import subprocess
@@ -213,6 +212,7 @@ def test_schedule_stages_must_end_in_order():
 
 def test_shipped_schedule_ends_at_the_shipped_iteration():
     from woi.rl.checkpoint import SHIPPED_POLICY
+    from woi.rl.cli import parse_override_value
     from woi.rl.schedule import SHIPPED_WOI_CPU, overrides_at
     shipped = load_checkpoint(SHIPPED_POLICY)
     assert SHIPPED_WOI_CPU[-1].until == shipped["iteration"]
@@ -223,10 +223,7 @@ def test_shipped_schedule_ends_at_the_shipped_iteration():
         node = got
         for part in path.split("."):
             node = node[part]
-        try:
-            want = json.loads(value)
-        except json.JSONDecodeError:
-            want = value                  # a bare string, as `--set` takes it
+        want = parse_override_value(value)        # as `woi train --set` reads it
         assert (list(node) if isinstance(node, tuple) else node) == want, (path, node, value)
     assert overrides_at(SHIPPED_WOI_CPU, shipped["iteration"]) is None
 

@@ -12,6 +12,14 @@ DEFAULT_ITERATIONS = 1500
 SCHEDULE_MARKER = "schedule.json"   # in a run dir: the --schedule it follows, checked on --resume
 
 
+def parse_override_value(raw: str):
+    """A `--set` value: JSON where it parses (numbers, lists, true/null), else the bare string."""
+    try:
+        return json.loads(raw)
+    except json.JSONDecodeError:
+        return raw
+
+
 def apply_overrides(exp, assignments: list[str]) -> None:
     """`--set env.rewards.tracking_sigma=0.5 env.rewards.scales.tracking_lin_vel=1.5`: change config
     fields by dotted path (values parsed as JSON, else taken as strings). Errors name the bad path."""
@@ -20,10 +28,7 @@ def apply_overrides(exp, assignments: list[str]) -> None:
         if "=" not in item:
             raise SystemExit(f"--set {item!r}: expected PATH=VALUE")
         path, raw = item.split("=", 1)
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
+        value = parse_override_value(raw)
         parts = path.split(".")
         obj = exp
         for part in parts[:-1]:
