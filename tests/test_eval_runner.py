@@ -109,3 +109,42 @@ def test_bad_scenarios_fail_before_simulation():
 def test_checkpoint_of_another_preset_is_refused_before_simulation(checkpoint, tmp_path):
     with pytest.raises(ValueError, match="preset 'cpu'.*'paper'"):
         woi_main(["eval", str(checkpoint), "--preset", "paper", "--episodes", "1", "--out", str(tmp_path)])
+
+
+def test_eval_saves_each_scenario_and_joins_a_split_suite(checkpoint, tmp_path, monkeypatch):
+    import json
+
+    import woi.eval.runner as runner
+    from woi.eval.plots import load_speed_bands
+
+    def results():
+        data = json.loads((tmp_path / "results_woi.json").read_text())
+        return data["metadata"]["eval"]["scenarios"], data["results"]["woi"]
+
+    real_run_scenario = runner.run_scenario
+
+    def interrupted_on_second(env, policy, scenario, *args, **kwargs):
+        if scenario.name == "mu=0.5":
+            raise KeyboardInterrupt
+        return real_run_scenario(env, policy, scenario, *args, **kwargs)
+
+    args = ["eval", str(checkpoint), "--episodes", "1", "--num-envs", "1", "--out", str(tmp_path)]
+    monkeypatch.setattr(runner, "run_scenario", interrupted_on_second)
+    with pytest.raises(KeyboardInterrupt):
+        woi_main(args + ["--scenarios", "mu=1.0", "mu=0.5"])
+    names, rows = results()
+    assert names == ["mu=1.0"] and list(rows) == ["mu=1.0"]          # the finished scenario was kept
+    assert set(load_speed_bands(tmp_path / "foot_speed_woi.npz")) == {"mu=1.0"}
+    first = rows["mu=1.0"]
+
+    monkeypatch.setattr(runner, "run_scenario", real_run_scenario)
+    assert woi_main(args + ["--scenarios", "mu=0.5"]) == 0           # the rest of the suite joins it
+    names, rows = results()
+    assert names == ["mu=1.0", "mu=0.5"] and rows["mu=1.0"] == first
+    assert set(load_speed_bands(tmp_path / "foot_speed_woi.npz")) == {"mu=1.0", "mu=0.5"}
+    assert "mu=1.0" in (tmp_path / "table2.md").read_text()
+
+    more_episodes = ["eval", str(checkpoint), "--episodes", "2", "--num-envs", "1", "--out", str(tmp_path)]
+    assert woi_main(more_episodes + ["--scenarios", "mu=0.5"]) == 0  # another protocol replaces the file
+    names, rows = results()
+    assert names == ["mu=0.5"] and rows["mu=0.5"]["n_episodes"] == 2

@@ -4,8 +4,11 @@ and plots (Figs. 3–5 style) in an output folder."""
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from pathlib import Path
+
+from tqdm import tqdm
 
 from woi.configs.presets import PRESETS
 from woi.eval.config import EvalConfig
@@ -36,7 +39,6 @@ def _eval(args: argparse.Namespace) -> int:
     policies = [load_policy(c, expect_preset=args.preset) for c in checkpoints]
     keys = [canonical_method(p.exp.method) or p.exp.method for p in policies]   # results_<key>.json
     _check_protocol(Path(args.out), cfg, replaced=set(keys))
-    from woi.eval import plots, tables  # noqa: PLC0415
     from woi.eval.runner import evaluate_policy  # noqa: PLC0415
 
     out = Path(args.out)
@@ -44,20 +46,54 @@ def _eval(args: argparse.Namespace) -> int:
     print(cfg.describe())
     traces = {}
     for policy, path, key in zip(policies, checkpoints, keys):
-        method = policy.exp.method
-        runs = evaluate_policy(policy, cfg, num_envs=args.num_envs, nthread=args.threads)
-        results = {key: {name: run.metrics.summarize(name) for name, run in runs.items()}}
-        meta = {"checkpoint": str(path), "preset": policy.exp.preset, "method": method,
+        meta = {"checkpoint": str(path), "preset": policy.exp.preset, "method": policy.exp.method,
                 "env_steps": policy.checkpoint.get("env_steps"), "iteration": policy.checkpoint.get("iteration"),
                 "eval": cfg.to_dict(), "num_envs": args.num_envs}   # the draw of each episode depends on it
-        tables.save_results(out / f"results_{key}.json", results, meta)
-        plots.save_speed_bands(_speed_bands_path(out, key),
-                               {name: plots.speed_bands(run.foot_speed) for name, run in runs.items()})
-        traces[key] = runs
-        for name, r in results[key].items():
-            print(f"{key:>14} {name:>10}: surv {r.E_surv:5.1f}  succ {r.E_succ:5.1f}  stuck {r.E_stuck:5.1f}  "
-                  f"slip {r.E_slip:5.2f}  T_trial {r.T_trial:5.2f} s  T_stance {r.T_stance:4.2f} s  (N={r.N})")
+        results_path, bands_path = out / f"results_{key}.json", _speed_bands_path(out, key)
+        results, bands = _earlier_scenarios(results_path, bands_path, meta, key)
+        if results:
+            print(f"{results_path}: keeping {', '.join(results)} of an earlier evaluation of the same checkpoint "
+                  "under the same protocol")
+
+        save = functools.partial(_save_scenario, results_path, bands_path, key, meta, results, bands)
+        traces[key] = evaluate_policy(policy, cfg, num_envs=args.num_envs, nthread=args.threads,
+                                      on_scenario=save)   # each scenario is saved as it finishes
     return _write_tables_and_plots(out, cfg, traces)
+
+
+def _save_scenario(results_path: Path, bands_path: Path, key: str, meta: dict, results: dict, bands: dict,
+                   name: str, run) -> None:
+    """Add one finished scenario to the method's results file and speed bands, and print its row."""
+    from woi.eval import plots, tables  # noqa: PLC0415
+    results[name] = r = run.metrics.summarize(name)
+    bands[name] = plots.speed_bands(run.foot_speed)
+    tables.save_results(results_path, {key: results}, {**meta, "eval": {**meta["eval"], "scenarios": list(results)}})
+    plots.save_speed_bands(bands_path, bands)
+    tqdm.write(f"{key:>14} {name:>10}: surv {r.E_surv:5.1f}  succ {r.E_succ:5.1f}  stuck {r.E_stuck:5.1f}  "
+               f"slip {r.E_slip:5.2f}  T_trial {r.T_trial:5.2f} s  T_stance {r.T_stance:4.2f} s  (N={r.N})")
+
+
+def _earlier_scenarios(results_path: Path, bands_path: Path, meta: dict, key: str) -> tuple[dict, dict]:
+    """The results and contact-foot-speed bands already in `results_path` / `bands_path` when they come
+    from the same checkpoint under the same protocol (everything but the scenario list): this call adds
+    its scenarios beside them (an interrupted or split suite joins up) and replaces those it repeats.
+    Anything else there is replaced."""
+    from woi.eval import plots, tables  # noqa: PLC0415
+
+    def identity(m: dict) -> tuple:
+        m = json.loads(json.dumps(m))    # tuples as lists, as the file holds them
+        protocol = {k: v for k, v in m.get("eval", {}).items() if k != "scenarios"}
+        run = tuple(m.get(k) for k in ("checkpoint", "preset", "method", "env_steps", "iteration", "num_envs"))
+        return run, protocol
+
+    if not results_path.exists():
+        return {}, {}
+    earlier_meta, _ = tables.results_metadata(results_path)
+    if identity(earlier_meta) != identity(meta):
+        return {}, {}
+    results = tables.load_results(results_path).get(key, {})
+    bands = plots.load_speed_bands(bands_path) if bands_path.exists() else {}
+    return results, {name: b for name, b in bands.items() if name in results}
 
 
 def _check_protocol(out: Path, cfg: EvalConfig, replaced: set[str] = frozenset()) -> None:
@@ -121,7 +157,10 @@ def register(sub) -> None:
     p = sub.add_parser("eval", help="the paper's scenario suite → Table 2/3-style tables and plots")
     p.add_argument("checkpoints", nargs="*", default=[],
                    help=f"checkpoint files or run directories (default: the shipped {SHIPPED_POLICY.name})")
-    p.add_argument("--out", default="results", help="output folder (results_*.json there are merged)")
+    p.add_argument("--out", default="results",
+                   help="output folder; its results_*.json join in the tables, and a method's file gains the "
+                        "scenarios of a later call on the same checkpoint and protocol (each scenario is "
+                        "saved as it finishes)")
     p.add_argument("--num-envs", type=int, default=100, help="episodes simulated in parallel")
     p.add_argument("--threads", type=thread_count, default=None,
                    help="MuJoCo threads (default: all cores; 1 beside a training run). The results do not "

@@ -15,6 +15,7 @@ switch), which renders through Agg whatever backend the process has selected.
 
 from __future__ import annotations
 
+import os
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -88,8 +89,12 @@ def save_speed_bands(path: str | Path, bands: Mapping[str, SpeedBands]) -> Path:
             arrays[f"{scenario}|{field}"] = np.asarray(getattr(b, field), dtype=np.float32)
         arrays[f"{scenario}|episodes"] = np.array(b.episodes)
         arrays[f"{scenario}|band"] = np.array(b.band, dtype=np.float32)
-    np.savez_compressed(path, **arrays)
-    return Path(path)
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:      # a file object: savez would append ".npz" to the temporary name
+        np.savez_compressed(f, **arrays)
+    os.replace(tmp, path)           # atomic, as the results file beside it
+    return path
 
 
 def load_speed_bands(path: str | Path) -> dict[str, SpeedBands]:

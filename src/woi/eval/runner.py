@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -125,16 +126,19 @@ def run_scenario(env: LocomotionEnv, policy: LoadedPolicy, scenario: Scenario, e
 
 
 def evaluate_policy(policy: LoadedPolicy, cfg: EvalConfig, num_envs: int = 100,
-                    show_progress: bool = True, nthread: int | None = None) -> dict[str, ScenarioRun]:
+                    show_progress: bool = True, nthread: int | None = None,
+                    on_scenario: Callable[[str, ScenarioRun], None] | None = None) -> dict[str, ScenarioRun]:
     """Every scenario of `cfg` on `cfg.episodes` episodes; returns runs by scenario name. `nthread`
     (MuJoCo's threads) bounds the policy's torch threads too: beside other work, torch's idle threads
-    spinning on a busy core slowed one-thread evaluations several times over (session 10)."""
+    spinning on a busy core slowed one-thread evaluations several times over (session 10).
+    `on_scenario(name, run)` is called as each scenario finishes (`woi eval` saves there, so an
+    interrupted suite keeps its finished scenarios)."""
     with torch_threads(nthread) if nthread else contextlib.nullcontext():
-        return _evaluate_policy(policy, cfg, num_envs, show_progress, nthread)
+        return _evaluate_policy(policy, cfg, num_envs, show_progress, nthread, on_scenario)
 
 
 def _evaluate_policy(policy: LoadedPolicy, cfg: EvalConfig, num_envs: int, show_progress: bool,
-                     nthread: int | None) -> dict[str, ScenarioRun]:
+                     nthread: int | None, on_scenario) -> dict[str, ScenarioRun]:
     _check_preset(policy, cfg)
     scenarios = cfg.resolved_scenarios()
     env = LocomotionEnv(eval_env_config(policy.exp.env, cfg, min(num_envs, cfg.episodes), nthread))
@@ -148,5 +152,7 @@ def _evaluate_policy(policy: LoadedPolicy, cfg: EvalConfig, num_envs: int, show_
         for sc in scenarios:
             bar.set_postfix(scenario=sc.name)
             runs[sc.name] = run_scenario(env, policy, sc, cfg.episodes, cfg, bar)
+            if on_scenario is not None:
+                on_scenario(sc.name, runs[sc.name])
     env.close()
     return runs

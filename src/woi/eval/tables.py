@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -270,7 +271,9 @@ def save_results(path: str | Path, results: Results, metadata: Mapping | None = 
         "metadata": dict(metadata or {}),
         "results": {m: {s: r.to_dict() for s, r in per.items()} for m, per in results.items()},
     }
-    path.write_text(json.dumps(payload, indent=2) + "\n")
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=2) + "\n")
+    os.replace(tmp, path)    # atomic: a run killed while writing leaves the previous file whole
     return path
 
 
