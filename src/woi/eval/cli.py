@@ -77,7 +77,9 @@ def _earlier_scenarios(results_path: Path, bands_path: Path, meta: dict, key: st
     """The results and contact-foot-speed bands already in `results_path` / `bands_path` when they come
     from the same checkpoint under the same protocol (everything but the scenario list): this call adds
     its scenarios beside them (an interrupted or split suite joins up) and replaces those it repeats.
-    Anything else there is replaced."""
+    Anything else there is replaced. Each call draws from the seed afresh, so a scenario's episodes
+    depend on which scenarios ran before it in its call: a split suite is another draw of equal
+    standing, not the one-call suite's numbers."""
     from woi.eval import plots, tables  # noqa: PLC0415
 
     def identity(m: dict) -> tuple:
