@@ -265,3 +265,29 @@ def test_reseed_branches_a_resumed_run_repeatably(tmp_path):
     assert second("b1")[0] != second("same")[0]          # and draws other samples than the continuation
     with pytest.raises(SystemExit, match="--reseed 1: only with --resume"):
         main(common + ["--run-dir", str(tmp_path / "new"), "--reseed", "1"])
+
+
+@pytest.mark.parametrize("method", ["dwl", "woi"])
+def test_ppo_starts_each_update_from_the_rollouts_policy(tmp_path, method):
+    """The auxiliary update (world model, estimator) must not move the policy PPO measures against its
+    rollout: before the first PPO step the KL to the rollout's policy is zero. (With the auxiliary step
+    first, DWL's latent moved under the rollout and the first KL was 0.03-0.045, above 2 x desired_kl,
+    so the adaptive learning rate sat at its floor for the whole run.)"""
+    trainer = Trainer(tiny(method=method), tmp_path / "r", quiet=True)
+    actor = trainer.alg.actor
+    # rsl_rl's running observation statistics also move between acting and updating (by design, and by
+    # little once their counts are large): held still here, so that the auxiliary step is the only suspect.
+    actor.update_normalization = lambda obs: None
+    first_kl, real_kl = [], actor.get_kl_divergence
+
+    def recording_kl(old, new):
+        kl = real_kl(old, new)
+        first_kl.append(float(kl.mean()))
+        return kl
+
+    actor.get_kl_divergence = recording_kl
+    for _ in range(3):
+        first_kl.clear()
+        trainer.learn(1)
+        assert first_kl[0] < 1e-7, first_kl[:3]
+        assert max(first_kl) > 1e-7          # and PPO's own steps do move it

@@ -3,8 +3,11 @@
 
 rsl_rl's PPO has no hook for an extra loss. Because the auxiliary modules are detached from the action
 head, their parameters get no gradient from the PPO loss; training them with their own optimizer over
-the same rollout, before the PPO epochs, is the same as adding their loss to PPO's (each parameter sees
-only its own loss) and leaves PPO's update untouched.
+the same rollout is the same as adding their loss to PPO's (each parameter sees only its own loss).
+That step comes *after* the PPO epochs: PPO's ratio, clipping and adaptive learning rate compare the
+policy with the one that collected the rollout, and a world model or estimator moved first would move
+that policy before PPO's first step (DWL's first-minibatch KL was 0.03-0.045, above 2 x desired_kl, so
+its adaptive rate sat at the 1e-5 floor for its whole run; session 12).
 """
 
 from __future__ import annotations
@@ -55,7 +58,6 @@ class AuxiliaryPPO(PPO):
         return {k: v / max(count, 1) for k, v in sums.items()}
 
     def update(self) -> dict[str, float]:
-        aux = self.update_auxiliary()   # before PPO: its update clears the rollout storage
         storage_obs = self.storage.observations
         if self.cache_detached_features and self.aux_optimizer is not None:
             # The PPO epochs read the detached features from the cache, computed once for the rollout
@@ -72,7 +74,9 @@ class AuxiliaryPPO(PPO):
             losses = super().update()
         finally:
             self.storage.observations = storage_obs   # the buffer the next rollout is written into
-        losses.update(aux)
+        # After PPO (see the module docstring); PPO's storage.clear() only rewinds the write cursor, so the
+        # rollout is still there.
+        losses.update(self.update_auxiliary())
         return losses
 
     def save(self) -> dict:
