@@ -2,6 +2,7 @@
 bad input rejected before any simulation."""
 
 import io
+import json
 import math
 
 import numpy as np
@@ -9,11 +10,13 @@ import pytest
 import torch
 from tqdm import tqdm
 
+import woi.eval.runner as runner
 from woi.cli import main as woi_main
 from woi.configs.presets import experiment
 from woi.envs.friction import field_from_segments, tile_centres
 from woi.envs.locomotion import LocomotionEnv
 from woi.eval.config import EvalConfig, EvalConfigError, EvalThresholds
+from woi.eval.plots import load_speed_bands
 from woi.eval.runner import eval_env_config, evaluate_policy, run_scenario
 from woi.eval.scenarios import Scenario, ScenarioError
 from woi.rl.policy import load_policy
@@ -76,7 +79,6 @@ def test_results_do_not_depend_on_the_physics_threads(checkpoint):
 
 
 def test_threads_bound_the_policy_torch_threads_during_evaluation(checkpoint, monkeypatch):
-    import woi.eval.runner as runner
     policy = load_policy(checkpoint)
     seen = []
     original = runner.run_scenario
@@ -112,11 +114,6 @@ def test_checkpoint_of_another_preset_is_refused_before_simulation(checkpoint, t
 
 
 def test_eval_saves_each_scenario_and_joins_a_split_suite(checkpoint, tmp_path, monkeypatch):
-    import json
-
-    import woi.eval.runner as runner
-    from woi.eval.plots import load_speed_bands
-
     def results():
         data = json.loads((tmp_path / "results_woi.json").read_text())
         return data["metadata"]["eval"]["scenarios"], data["results"]["woi"]
