@@ -15,7 +15,6 @@ switch), which renders through Agg whatever backend the process has selected.
 
 from __future__ import annotations
 
-import os
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -27,6 +26,7 @@ from matplotlib.figure import Figure
 from woi.eval.metrics import ScenarioResult
 from woi.eval.paper_numbers import method_label, paper_cell
 from woi.eval.tables import scenario_order
+from woi.utils.files import atomic_write
 
 DPI = 120
 OUTCOME_METRICS = (("E_surv", "survival"), ("E_succ", "success"), ("E_stuck", "stuck"))
@@ -89,12 +89,9 @@ def save_speed_bands(path: str | Path, bands: Mapping[str, SpeedBands]) -> Path:
             arrays[f"{scenario}|{field}"] = np.asarray(getattr(b, field), dtype=np.float32)
         arrays[f"{scenario}|episodes"] = np.array(b.episodes)
         arrays[f"{scenario}|band"] = np.array(b.band, dtype=np.float32)
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:      # a file object: savez would append ".npz" to the temporary name
+    with atomic_write(path) as f:   # a file object: savez would append ".npz" to a temporary name
         np.savez_compressed(f, **arrays)
-    os.replace(tmp, path)           # atomic, as the results file beside it
-    return path
+    return Path(path)
 
 
 def load_speed_bands(path: str | Path) -> dict[str, SpeedBands]:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from woi.eval.paper_numbers import (
     paper_t_trial,
 )
 from woi.eval.scenarios import PAPER_SCENARIO_NAMES
+from woi.utils.files import atomic_write
 
 Results = Mapping[str, Mapping[str, ScenarioResult]]
 Section = tuple[str | None, Sequence[str]]
@@ -265,16 +265,13 @@ def write_table3(
 
 def save_results(path: str | Path, results: Results, metadata: Mapping | None = None) -> Path:
     """Store ``results[method][scenario]`` as JSON (one file per run, merged by ``load_results``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
         "metadata": dict(metadata or {}),
         "results": {m: {s: r.to_dict() for s, r in per.items()} for m, per in results.items()},
     }
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2) + "\n")
-    os.replace(tmp, path)    # atomic: a run killed while writing leaves the previous file whole
-    return path
+    with atomic_write(path) as f:
+        f.write((json.dumps(payload, indent=2) + "\n").encode())
+    return Path(path)
 
 
 def results_metadata(path: str | Path) -> tuple[dict, list[str]]:

@@ -4,10 +4,11 @@ intact) and loaded with clear errors (missing file, another preset or method tha
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import torch
+
+from woi.utils.files import atomic_write
 
 CHECKPOINT_VERSION = 1
 # The policy shipped with the package (cpu preset, WoI), trained on the project's 2-core machine.
@@ -15,19 +16,8 @@ SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "checkpoints" / "cpu_woi.
 
 
 def save_checkpoint(state: dict, path: str | os.PathLike) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path) as f:
+        torch.save(state, f)
 
 
 def load_checkpoint(path: str | os.PathLike, expect_preset: str | None = None,
