@@ -210,13 +210,18 @@ def test_schedule_stages_must_end_in_order():
         Schedule("cpu", (Stage(5), Stage(3)))
 
 
-def test_shipped_schedule_ends_at_the_shipped_iteration():
+@pytest.mark.parametrize("name, checkpoint", [("shipped_woi_cpu", "cpu_woi.pt"), ("shipped_dwl_cpu", "cpu_dwl.pt")])
+def test_shipped_checkpoint_holds_its_schedules_settings(name, checkpoint):
     from woi.rl.checkpoint import SHIPPED_POLICY
     from woi.rl.cli import parse_override_value
-    from woi.rl.schedule import SHIPPED_WOI_CPU, overrides_at
-    shipped = load_checkpoint(SHIPPED_POLICY)
-    assert SHIPPED_WOI_CPU[-1].until == shipped["iteration"]
-    _, final = overrides_at(SHIPPED_WOI_CPU, shipped["iteration"] - 1)
+    from woi.rl.schedule import get_schedule, overrides_at
+    stages = get_schedule(name).stages
+    shipped = load_checkpoint(SHIPPED_POLICY.parent / checkpoint)
+    # The schedule is the budget; the shipped checkpoint was selected within it (WoI's at its end).
+    assert shipped["iteration"] <= stages[-1].until
+    if name == "shipped_woi_cpu":
+        assert stages[-1].until == shipped["iteration"]
+    _, final = overrides_at(stages, shipped["iteration"] - 1)
     got = shipped["experiment"]
     last = dict(item.split("=") for item in final)     # a later stage's setting wins
     for path, value in last.items():     # every override of the schedule is what the shipped checkpoint holds
@@ -225,7 +230,7 @@ def test_shipped_schedule_ends_at_the_shipped_iteration():
             node = node[part]
         want = parse_override_value(value)        # as `woi train --set` reads it
         assert (list(node) if isinstance(node, tuple) else node) == want, (path, node, value)
-    assert overrides_at(SHIPPED_WOI_CPU, shipped["iteration"]) is None
+    assert overrides_at(stages, stages[-1].until) is None
 
 
 def test_set_switches_on_an_opt_in_reward_term_but_refuses_unknown_keys():

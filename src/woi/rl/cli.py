@@ -222,6 +222,7 @@ def register(sub) -> None:
     p.add_argument("--schedule", default=None,
                    help="replay a schedule of overrides by iteration (woi.rl.schedule), e.g. shipped_woi_cpu: "
                         "the shipped WoI policy's, for budget- and recipe-matched baselines and ablations; "
+                        "shipped_dwl_cpu: the DWL-style baseline's (with --method dwl); "
                         "--set applies on top of every stage of the call")
     p.add_argument("--backend", choices=("mujoco_cpu", "mujoco_warp"), default="mujoco_cpu",
                    help="physics: native MuJoCo on CPU threads, or MuJoCo Warp (on the GPU when there is one)")

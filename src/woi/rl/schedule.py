@@ -42,6 +42,19 @@ SHIPPED_WOI_CPU: tuple[Stage, ...] = (
           "ice stage: uniform mu in [0.1, 0.15], pushes up to 0.3 m/s"),
 )
 
+# The lineage of src/woi/checkpoints/cpu_dwl.pt (TRAINING.md items 40-41). On DWL's μ ∈ [0.2, 2.0] from the
+# start neither the DWL-style nor the LeggedGym-style actor left the standing optimum; on LeggedGym's
+# [0.5, 1.25] both walk by ~1000 iterations. So: LeggedGym's range until the gait is there, then DWL's.
+SHIPPED_DWL_CPU: tuple[Stage, ...] = (
+    Stage(2058, ("env.rewards.tracking_sigma=0.5", "env.rewards.scales.tracking_lin_vel=1.5",
+                 "env.friction.mu_range=[0.5,1.25]"), "LeggedGym-style rewards and friction range: learns to walk"),
+    # The curriculum's lower bound is linear in the global step from curriculum_start_low at step 0, so a
+    # start of 2.0 over 59000 steps puts it at 0.49 at iteration 2058 (49392 steps) and at 0.2 by ~2458.
+    Stage(5700, ("env.friction.mu_range=[0.2,2.0]", "env.friction.curriculum_start_low=2.0",
+                 "env.friction.curriculum_steps=59000"), "DWL's range: μ up to 2.0 at once, down to 0.2 over 400 its"),
+)
+
+
 @dataclass(frozen=True)
 class Schedule:
     """Stages for one preset: the overrides are tuned to its envs, steps per env and timestep."""
@@ -55,7 +68,8 @@ class Schedule:
             raise ValueError(f"schedule stages must end at increasing iterations >= 1, got {ends}")
 
 
-SCHEDULES: dict[str, Schedule] = {"shipped_woi_cpu": Schedule("cpu", SHIPPED_WOI_CPU)}
+SCHEDULES: dict[str, Schedule] = {"shipped_woi_cpu": Schedule("cpu", SHIPPED_WOI_CPU),
+                                  "shipped_dwl_cpu": Schedule("cpu", SHIPPED_DWL_CPU)}
 
 
 def get_schedule(name: str) -> Schedule:
