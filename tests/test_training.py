@@ -233,6 +233,22 @@ def test_shipped_checkpoint_holds_its_schedules_settings(name, checkpoint):
     assert overrides_at(stages, stages[-1].until) is None
 
 
+def test_dwl_schedule_widens_from_leggedgyms_range_to_dwls():
+    from woi.envs.friction import mu_low
+    from woi.rl.cli import apply_overrides
+    from woi.rl.schedule import get_schedule, overrides_at
+
+    stages = get_schedule("shipped_dwl_cpu").stages
+    exp = experiment("cpu", "dwl")
+    steps_per_iteration = exp.train.num_steps_per_env   # the curriculum counts vector-env steps
+    apply_overrides(exp, overrides_at(stages, 2058)[1])
+    friction = exp.env.friction
+    assert tuple(friction.mu_range) == (0.2, 2.0)
+    # where the narrow stage left off (≈ 0.5), then down to DWL's 0.2 within ~400 iterations
+    assert mu_low(friction, 2058 * steps_per_iteration) == pytest.approx(0.49, abs=0.01)
+    assert mu_low(friction, 2500 * steps_per_iteration) == pytest.approx(0.2)
+
+
 def test_set_switches_on_an_opt_in_reward_term_but_refuses_unknown_keys():
     from woi.configs.presets import experiment
     from woi.rl.cli import apply_overrides
