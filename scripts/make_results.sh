@@ -17,5 +17,5 @@ woi eval $CKPTS --episodes "$EPISODES" --scenarios paper --num-envs "$NUM_ENVS" 
 for ck in $CKPTS; do   # training curves (always in results/): training_curve.png (WoI), training_curve_<method>.png
   m=$(basename "$ck" .pt); m=${m#cpu_}
   if [ "$m" = woi ]; then png=results/training_curve.png; else png="results/training_curve_$m.png"; fi
-  python -m woi.rl.curve "$ck" "$png"
+  woi curves "$ck" -o "$png" --labels "cpu/$m"
 done

@@ -179,6 +179,18 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _curves(args: argparse.Namespace) -> int:
+    from woi.rl.curve import load_history, plot_curves  # noqa: PLC0415
+    labels = args.labels or [Path(src).stem if Path(src).is_file() else Path(src).name for src in args.sources]
+    if len(labels) != len(args.sources):
+        raise SystemExit(f"--labels: {len(labels)} labels for {len(args.sources)} runs")
+    if len(set(labels)) != len(labels):
+        raise SystemExit(f"--labels: {labels} has duplicates; name each run with --labels")
+    histories = {label: load_history(src) for label, src in zip(labels, args.sources)}
+    print(plot_curves(histories, args.out, x=args.x, smooth=args.smooth))
+    return 0
+
+
 def _widen(args: argparse.Namespace) -> int:
     from woi.rl.checkpoint import load_checkpoint, save_checkpoint  # noqa: PLC0415
     from woi.rl.widen import widen_checkpoint  # noqa: PLC0415
@@ -239,3 +251,12 @@ def register(sub) -> None:
     e.add_argument("checkpoint")
     e.add_argument("--out", default="exported")
     e.set_defaults(func=_export)
+
+    c = sub.add_parser("curves", help="training curves of runs or checkpoints as one PNG, overlaid "
+                                      "against env steps or wall-clock hours")
+    c.add_argument("sources", nargs="+", help="run directories (curve.json) or checkpoints (their history)")
+    c.add_argument("-o", "--out", default="curves.png")
+    c.add_argument("--x", choices=("env_steps", "hours"), default="env_steps")
+    c.add_argument("--smooth", type=int, default=1, help="trailing mean over this many iterations")
+    c.add_argument("--labels", nargs="+", help="legend names, one per source (default: their file names)")
+    c.set_defaults(func=_curves)

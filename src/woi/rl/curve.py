@@ -1,4 +1,6 @@
-"""The training curve of a run (curve.json, one row per iteration) as a PNG."""
+"""Training curves (curve.json, one row per iteration) as PNGs: one run's, or several runs overlaid
+against env steps or wall-clock hours (`woi curves`), e.g. to compare two recipes' learning per sample
+and per hour."""
 
 from __future__ import annotations
 
@@ -17,51 +19,74 @@ PANELS = (
     ("Curriculum/mu_low", "lowest μ in the draw"),
     ("steps_per_s", "env steps / s"),
 )
+X_AXES = {"env_steps": ("env steps (M)", lambda r: r["env_steps"] / 1e6),
+          "hours": ("wall-clock hours", lambda r: r["wall_seconds"] / 3600)}
 
 
-def plot_curve(history: list[dict], path: str | Path, title: str = "") -> Path:
+def load_history(source: str | Path) -> list[dict]:
+    """A run directory's curve.json, or the history stored in a checkpoint (a shipped one has no run dir)."""
+    source = Path(source)
+    if source.is_dir():
+        curve = source / "curve.json"
+        if not curve.exists():
+            raise FileNotFoundError(f"{source} is a directory without curve.json: not a run directory")
+        return json.loads(curve.read_text())
+    from woi.rl.checkpoint import load_checkpoint  # noqa: PLC0415
+
+    return load_checkpoint(source)["history"]
+
+
+def _smoothed(ys: list[float], window: int) -> list[float]:
+    """Trailing mean over `window` iterations (1: the raw values)."""
+    out, total = [], 0.0
+    for i, y in enumerate(ys):
+        total += y
+        if i >= window:
+            total -= ys[i - window]
+        out.append(total / min(i + 1, window))
+    return out
+
+
+def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "env_steps", smooth: int = 1,
+                title: str = "") -> Path:
+    """Each run's curve in every panel, against `x` ("env_steps" or "hours"); a legend when there are several."""
+    if x not in X_AXES:
+        raise ValueError(f"x = {x!r}: choose one of {sorted(X_AXES)}")
+    if smooth < 1:
+        raise ValueError(f"smooth = {smooth}: must be >= 1 (iterations)")
     from matplotlib.figure import Figure  # noqa: PLC0415
 
+    x_label, x_of = X_AXES[x]
     fig = Figure(figsize=(12, 6.5), constrained_layout=True)
     axes = fig.subplots(2, 3).flatten()
-    steps = [r["env_steps"] / 1e6 for r in history]
-    for ax, (keys, label) in zip(axes, PANELS):
-        keys = (keys,) if isinstance(keys, str) else keys   # the first key a method logs
-        key = next((k for k in keys if history and k in history[-1]), keys[0])
-        pts = [(s, r[key]) for s, r in zip(steps, history) if key in r]
-        if pts:
-            xs, ys = zip(*pts)
-            ax.plot(xs, ys, lw=0.8)
+    for name, history in histories.items():
+        for ax, (keys, _) in zip(axes, PANELS):
+            keys = (keys,) if isinstance(keys, str) else keys   # the first key a method logs
+            key = next((k for k in keys if history and k in history[-1]), keys[0])
+            pts = [(x_of(r), r[key]) for r in history if key in r]
+            if pts:
+                xs, ys = zip(*pts)
+                ax.plot(xs, _smoothed(list(ys), smooth), lw=0.8, label=name)
+    for ax, (_, label) in zip(axes, PANELS):
         ax.set_title(label, fontsize=10)
-        ax.set_xlabel("env steps (M)")
+        ax.set_xlabel(x_label)
         ax.grid(alpha=0.3)
-    if history:
-        hours = history[-1]["wall_seconds"] / 3600
-        fig.suptitle(f"{title}  —  {history[-1]['env_steps'] / 1e6:.1f}M steps, {hours:.2f} h", fontsize=11)
+    if len(histories) > 1:
+        axes[0].legend(fontsize=8)
+    ends = [f"{name}: {h[-1]['env_steps'] / 1e6:.1f}M steps, {h[-1]['wall_seconds'] / 3600:.2f} h"
+            for name, h in histories.items() if h]
+    fig.suptitle("  —  ".join(([title] if title else []) + ends), fontsize=11)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return path
 
 
+def plot_curve(history: list[dict], path: str | Path, title: str = "") -> Path:
+    """One run's curve (the trainer writes it to the run directory after every learn())."""
+    return plot_curves({title or "run": history}, path)
+
+
 def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     run_dir = Path(run_dir)
-    history = json.loads((run_dir / "curve.json").read_text())
-    return plot_curve(history, out or run_dir / "curve.png", title=run_dir.name)
-
-
-def plot_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
-    """The curve stored in a checkpoint's history (a shipped checkpoint has no run dir beside it)."""
-    from woi.rl.checkpoint import load_checkpoint  # noqa: PLC0415
-
-    state = load_checkpoint(checkpoint)
-    return plot_curve(state["history"], out, title=f"{state['preset']}/{state['method']}")
-
-
-if __name__ == "__main__":
-    import sys
-
-    if len(sys.argv) != 3:
-        raise SystemExit("usage: python -m woi.rl.curve CHECKPOINT_OR_RUN_DIR OUT.png")
-    src = Path(sys.argv[1])
-    print(plot_run(src, sys.argv[2]) if (src / "curve.json").exists() else plot_checkpoint(src, sys.argv[2]))
+    return plot_curve(load_history(run_dir), out or run_dir / "curve.png", title=run_dir.name)
