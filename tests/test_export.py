@@ -93,3 +93,25 @@ def test_cli_routes_export():
 
     args = build_parser().parse_args(["export", "model.pt", "--out", "somewhere"])
     assert (args.checkpoint, args.out, args.func.__name__) == ("model.pt", "somewhere", "_export")
+
+
+@pytest.mark.parametrize("method", ["legged_gym", "dwl"])
+def test_shipped_baselines_export_and_match_torch(method, tmp_path):
+    """The baselines deploy too: the LeggedGym-style actor is rsl_rl's plain MLPModel (one flat
+    `policy` input), DWL-style's reads `policy` and `history`."""
+    import onnxruntime as ort
+
+    from woi.rl.export import export_policy
+
+    ckpt = f"src/woi/checkpoints/cpu_{method}.pt"
+    onnx_path, _, json_path = export_policy(ckpt, tmp_path)
+    meta = json.loads(json_path.read_text())
+    expected = ["policy"] if method == "legged_gym" else ["policy", "history"]
+    assert [i["name"] for i in meta["inputs"]] == expected and meta["outputs"] == ["actions"]
+    session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    policy = load_policy(ckpt)
+    x = random_inputs(meta, 5, seed=3)
+    (actions,) = session.run(None, x)
+    ref = policy.act(TensorDict({k: torch.from_numpy(v) for k, v in x.items()}, batch_size=[5])).numpy()
+    assert actions.shape == (5, 12)
+    np.testing.assert_allclose(actions, ref, atol=1e-5, rtol=1e-4)

@@ -43,6 +43,7 @@ from woi.deploy.rate import FixedRateLoop, RateConfig
 from woi.deploy.robot_config import RobotState
 from woi.envs import observations as ob
 from woi.envs.history import History
+from woi.models.actor import input_groups_of
 from woi.sim.base import SimState
 
 
@@ -158,7 +159,7 @@ class TorchPolicy:
 
     def __init__(self, policy):
         self.policy = policy
-        self.input_names = list(policy.actor.input_groups())
+        self.input_names = input_groups_of(policy.actor)
 
     @torch.inference_mode()
     def __call__(self, inputs: dict[str, torch.Tensor]) -> tuple[np.ndarray, float | None]:

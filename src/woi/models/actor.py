@@ -203,13 +203,25 @@ class DWLActor(MLPModel):
         return _ExportActor(self)
 
 
+def input_groups_of(actor: MLPModel) -> list[str]:
+    """The observation groups an actor reads, in input order. WoI's and DWL's actors say which; rsl_rl's
+    plain MLPModel (the LeggedGym-style baseline) reads all of its `obs_groups`."""
+    return list(actor.input_groups()) if hasattr(actor, "input_groups") else list(actor.obs_groups)
+
+
+def export_module(actor: MLPModel) -> nn.Module:
+    """The deterministic actor on named group tensors, for any actor here. (rsl_rl's own `as_onnx` of a
+    plain MLPModel takes one concatenated "obs" input, which the runtime does not build.)"""
+    return actor.as_onnx() if hasattr(actor, "input_groups") else _ExportActor(actor)
+
+
 class _ExportActor(nn.Module):
     """Deterministic actor on named input tensors, for ONNX / TorchScript export and deployment."""
 
     def __init__(self, actor: MLPModel):
         super().__init__()
         self.actor = copy.deepcopy(actor).cpu().eval()
-        self.groups = actor.input_groups()
+        self.groups = input_groups_of(actor)
         self.deterministic = actor.distribution.as_deterministic_output_module()
 
     def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
@@ -218,6 +230,8 @@ class _ExportActor(nn.Module):
 
     def get_dummy_inputs(self):
         shapes = getattr(self.actor, "_shapes", None)
+        if shapes is None and len(self.groups) == 1:    # a plain MLPModel: one flat group
+            shapes = {self.groups[0]: (self.actor.obs_dim,)}
         if shapes is None:
             raise RuntimeError("actor has no recorded input shapes")
         return tuple(torch.zeros(1, *shapes[g]) for g in self.groups)

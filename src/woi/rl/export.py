@@ -29,6 +29,7 @@ import torch.nn as nn
 
 from woi.assets import g1
 from woi.envs import observations as ob
+from woi.models.actor import export_module, input_groups_of
 from woi.rl.policy import LoadedPolicy, load_policy
 
 METADATA_FORMAT = "woi.policy/1"
@@ -43,7 +44,7 @@ class DeployActor(nn.Module):
 
     def __init__(self, actor: nn.Module):
         super().__init__()
-        self.core = actor.as_onnx().eval()
+        self.core = export_module(actor).eval()
         self.core.requires_grad_(False)    # inference only: the traced module returns plain tensors
         self.groups = list(self.core.input_names)
         est = getattr(self.core.actor, "estimator", None)
@@ -81,7 +82,7 @@ def policy_metadata(policy: LoadedPolicy, checkpoint: str | Path | None = None) 
     joints = list(scene.actuated_joints)
     specs = [g1.joint_spec(j, scene.gains) for j in joints]
     shapes = policy.checkpoint["obs_shapes"]
-    groups = policy.actor.input_groups()
+    groups = input_groups_of(policy.actor)
     terms = {"policy": _term_layout(ob.ACTOR_TERMS, len(joints)),
              "history": [t.__name__ for t in ob.HISTORY_CHANNELS],
              "mu_pred": ["mu_pred"],
