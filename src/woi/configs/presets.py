@@ -73,6 +73,10 @@ def _method_diff(method: str, env: EnvConfig, model: ModelConfig) -> tuple[EnvCo
 def experiment(preset: str = "cpu", method: str = "woi") -> Experiment:
     env = env_config(preset)
     train = TrainConfig()
+    if preset in ("cpu", "cpu_waist"):
+        # 2 PPO epochs, not rsl_rl's 5: over the whole 35M-step schedule the curves per env step match
+        # and the ice checkpoints were no worse, at 1.33x the wall-clock speed (TRAINING.md item 44).
+        train = replace(train, ppo=replace(train.ppo, num_learning_epochs=2))
     if preset == "paper":
         train = replace(train, model=replace(train.model, hidden_dims=(512, 256, 128)), max_iterations=30000)
     env, model = _method_diff(method, env, train.model)

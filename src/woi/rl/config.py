@@ -1,6 +1,7 @@
 """Training configuration: the policy model and PPO. Defaults are what trained on this machine's CPU
 (facts/cpu-training-probe.md: rsl_rl PPO, ELU 256-128-64, init std 0.8, 24 steps/env, lr 1e-3
-adaptive, 5 epochs, 4 minibatches); mjlab's G1 values agree on the PPO constants."""
+adaptive, 5 epochs, 4 minibatches); mjlab's G1 values agree on the PPO constants. The cpu presets
+override the epochs (woi.configs.presets)."""
 
 from __future__ import annotations
 

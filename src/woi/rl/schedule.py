@@ -23,8 +23,10 @@ class Stage:
 
 # The lineage of src/woi/checkpoints/cpu_woi.pt (TRAINING.md, sessions 1, 2, 7, 9 and 11), iteration for
 # iteration: 5700 iterations × 256 envs × 24 steps = 35.0M env steps (33.5M at the end of stage 8).
+# Its PPO ran 5 epochs (the cpu preset's default until item 44); `--set train.ppo.num_learning_epochs=2`
+# trains the schedule on today's default.
 SHIPPED_WOI_CPU: tuple[Stage, ...] = (
-    Stage(1050, (), "preset defaults: learns to stand"),
+    Stage(1050, ("train.ppo.num_learning_epochs=5",), "preset defaults, 5 PPO epochs: learns to stand"),
     Stage(1825, ("env.rewards.tracking_sigma=0.5", "env.rewards.scales.tracking_lin_vel=1.5",
                  "env.friction.curriculum_steps=120000"), "wider, stronger velocity tracking; slower curriculum"),
     Stage(2400, ("env.friction.curriculum_steps=74000",), "the friction range reaches 0.1 sooner"),
@@ -46,8 +48,9 @@ SHIPPED_WOI_CPU: tuple[Stage, ...] = (
 # start neither the DWL-style nor the LeggedGym-style actor left the standing optimum; on LeggedGym's
 # [0.5, 1.25] both walk by ~1000 iterations. So: LeggedGym's range until the gait is there, then DWL's.
 SHIPPED_DWL_CPU: tuple[Stage, ...] = (
-    Stage(2058, ("env.rewards.tracking_sigma=0.5", "env.rewards.scales.tracking_lin_vel=1.5",
-                 "env.friction.mu_range=[0.5,1.25]"), "LeggedGym-style rewards and friction range: learns to walk"),
+    Stage(2058, ("train.ppo.num_learning_epochs=5", "env.rewards.tracking_sigma=0.5",
+                 "env.rewards.scales.tracking_lin_vel=1.5", "env.friction.mu_range=[0.5,1.25]"),
+          "LeggedGym-style rewards and friction range, 5 PPO epochs: learns to walk"),
     # The curriculum's lower bound is linear in the global step from curriculum_start_low at step 0, so a
     # start of 2.0 over 59000 steps puts it at 0.49 at iteration 2058 (49392 steps) and at 0.2 by ~2458.
     Stage(5700, ("env.friction.mu_range=[0.2,2.0]", "env.friction.curriculum_start_low=2.0",
