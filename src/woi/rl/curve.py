@@ -85,8 +85,3 @@ def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "en
 def plot_curve(history: list[dict], path: str | Path, title: str = "") -> Path:
     """One run's curve (the trainer writes it to the run directory after every learn())."""
     return plot_curves({title or "run": history}, path)
-
-
-def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
-    run_dir = Path(run_dir)
-    return plot_curve(load_history(run_dir), out or run_dir / "curve.png", title=run_dir.name)
