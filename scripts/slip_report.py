@@ -20,9 +20,8 @@ import numpy as np
 
 from woi.assets import g1
 from woi.deploy.sim2sim import PHYSICS, Sim2SimConfig, build_sim2sim
-from woi.eval.config import EvalThresholds
 
-LOADS_N = (5.0, 50.0, 150.0)   # 5 N is eval's contact threshold; the G1 weighs ≈ 350 N
+HEAVIER_LOADS_N = (50.0, 150.0)   # beside eval's contact threshold; the G1 weighs ≈ 350 N
 
 
 def contact_point_speed(model: mujoco.MjModel, data: mujoco.MjData, body: int, site: int) -> tuple[float, float, float]:
@@ -66,10 +65,11 @@ def main(argv: list[str] | None = None) -> int:
         survived += int(not metrics.fell[0])
     sim.close()
     a = np.array(rows)
-    v_slip = EvalThresholds().slip_speed_mps
+    thresholds = sim.cfg.thresholds          # the evaluation's contact force and v_slip
+    v_slip = thresholds.slip_speed_mps
     out = {"checkpoint": args.checkpoint, "scenario": args.scenario, "episodes": args.episodes,
            "physics": args.physics, "survived": survived, "v_slip_mps": v_slip, "by_load": {}}
-    for load in LOADS_N:
+    for load in (thresholds.contact_force_n, *HEAVIER_LOADS_N):
         c = a[:, 0] > load
         out["by_load"][f"F_n>{load:g}N"] = {
             "foot_steps": int(c.sum()),

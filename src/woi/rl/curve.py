@@ -47,8 +47,7 @@ def _smoothed(ys: list[float], window: int) -> list[float]:
     return out
 
 
-def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "env_steps", smooth: int = 1,
-                title: str = "") -> Path:
+def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "env_steps", smooth: int = 1) -> Path:
     """Each run's curve in every panel, against `x` ("env_steps" or "hours"); a legend when there are several."""
     if x not in X_AXES:
         raise ValueError(f"x = {x!r}: choose one of {sorted(X_AXES)}")
@@ -75,7 +74,7 @@ def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "en
         axes[0].legend(fontsize=8)
     ends = [f"{name}: {h[-1]['env_steps'] / 1e6:.1f}M steps, {h[-1]['wall_seconds'] / 3600:.2f} h"
             for name, h in histories.items() if h]
-    fig.suptitle("  —  ".join(([title] if title else []) + ends), fontsize=11)
+    fig.suptitle("  —  ".join(ends), fontsize=11)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
