@@ -105,6 +105,7 @@ def test_sim2sim_runs_seconds_with_the_predictor_at_1hz(ckpt):
     assert len(np.unique(mu[:50])) == 1 and abs(mu[0] - 0.1) < 0.25
     assert np.all(np.isfinite(trace.mu_est))
     assert metrics.n_episodes == 1
+    assert sim.robot.head is None            # the oracle needed no camera render
 
 
 def test_cnn_mu_pred_drops_when_the_camera_sees_ice(ckpt):

@@ -471,7 +471,12 @@ class Sim2Sim:
         self.on_frame = None    # optional hook(image, robot) after every camera frame
 
     def _take_frame(self) -> None:
-        image = self.robot.render_head()
+        # The oracle reads the floor, not the picture: unless a hook wants the frames, a blank one goes
+        # through the mailbox instead (no render, so no OpenGL needed for oracle runs).
+        if self.truth is not None and self.on_frame is None:
+            image = np.zeros((self.cfg.camera_size, self.cfg.camera_size, 3), dtype=np.uint8)
+        else:
+            image = self.robot.render_head()
         if self.truth is not None:
             self.truth.at_frame()
         self.frames.put(image, float(self.robot.data.time))
