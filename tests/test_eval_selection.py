@@ -51,7 +51,8 @@ def test_last_and_every_pick_from_each_run_on_its_own(tmp_path):
     def names(picks):
         return {Path(run).name: [p.stem[-3:] for p in paths] for run, paths in picks.items()}
     assert names(pick_checkpoints(runs, last=2)) == {"a": ["200", "300"], "b": ["250", "350"]}
-    assert names(pick_checkpoints(runs, every=2)) == {"a": ["100", "300"], "b": ["050", "250"]}
+    assert names(pick_checkpoints(runs, every=2)) == {"a": ["100", "300"], "b": ["150", "350"]}
+    assert names(pick_checkpoints(runs, last=3, every=2)) == {"a": ["100", "300"], "b": ["150", "350"]}
     assert sum(len(v) for v in pick_checkpoints(runs).values()) == 7
     with pytest.raises(ValueError, match="every = 0"):
         pick_checkpoints(runs, every=0)

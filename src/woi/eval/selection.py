@@ -65,10 +65,11 @@ def checkpoints_of(path: str | Path) -> list[Path]:
 
 
 def pick_checkpoints(runs: list[str | Path], last: int = 0, every: int = 1) -> dict[str, list[Path]]:
-    """From each run on its own: its last `last` checkpoints (0: all), then every `every`-th."""
+    """From each run on its own: its last `last` checkpoints (0: all), then every `every`-th counted
+    back from the newest, so the newest is always among them."""
     if last < 0 or every < 1:
         raise ValueError(f"last = {last}, every = {every}: need last >= 0 and every >= 1")
-    return {str(run): checkpoints_of(run)[-last if last else 0:][::every] for run in runs}
+    return {str(run): checkpoints_of(run)[-last if last else 0:][::-1][::every][::-1] for run in runs}
 
 
 def mean_over_checkpoints(per_checkpoint: list[dict[str, ScenarioResult]]) -> dict:
@@ -127,7 +128,7 @@ def register(sub) -> None:
                    help=f"scenarios (default: {' '.join(SELECTION_SCENARIOS)})")
     p.add_argument("--seed", type=int, default=SelectionConfig.seed, help="evaluation seed (results use 0)")
     p.add_argument("--last", type=int, default=0, help="only the last N checkpoints")
-    p.add_argument("--every", type=int, default=1, help="every k-th checkpoint")
+    p.add_argument("--every", type=int, default=1, help="every k-th checkpoint, counted back from the newest")
     p.add_argument("--json", default=None, help="write the ranking here")
     p.add_argument("--threads", type=thread_count, default=None,
                    help="MuJoCo threads (default: all cores; 1 beside a training run)")
