@@ -29,7 +29,8 @@ frame, as on the robot.
 Predictors: `cnn` (the shipped image model) or `oracle` — the ground truth μ of the tile
 0.5–1.0 m ahead of the base (the training oracle's lookahead, drawn per episode) with the noise
 the policy was trained with (bias, Gaussian noise, dropout), through perception's
-`OraclePredictor`, so both go through the same service.
+`OraclePredictor`, so both go through the same service (the oracle's frames are blank: it renders
+nothing, so it runs without OpenGL).
 """
 
 from __future__ import annotations
