@@ -10,8 +10,9 @@ import pytest
 import torch
 
 from woi.assets import scene
+from woi.sim.backends import make_backend
 from woi.sim.base import SimState
-from woi.sim.mujoco_cpu import MujocoCpuBackend, make_backend
+from woi.sim.mujoco_cpu import MujocoCpuBackend
 
 PRESETS = ("paper", "cpu")
 

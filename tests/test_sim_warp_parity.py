@@ -31,7 +31,8 @@ pytest.importorskip("warp", reason="warp-lang is not installed (the mujoco_warp 
 pytest.importorskip("mujoco_warp", reason="mujoco-warp is not installed (the mujoco_warp backend is optional)")
 
 from woi.assets import scene  # noqa: E402
-from woi.sim.mujoco_cpu import MujocoCpuBackend, make_backend  # noqa: E402
+from woi.sim.backends import make_backend  # noqa: E402
+from woi.sim.mujoco_cpu import MujocoCpuBackend  # noqa: E402
 from woi.sim.mujoco_warp import MujocoWarpBackend  # noqa: E402
 
 CFG = scene.CPU_SCENE

@@ -21,8 +21,8 @@ from woi.envs import rewards as rw
 from woi.envs.config import EnvConfig
 from woi.envs.geometry import quat_rotate_inverse, wrap_angle, yaw_of, yaw_quat
 from woi.envs.history import History
+from woi.sim.backends import make_backend
 from woi.sim.base import SimState
-from woi.sim.mujoco_cpu import make_backend
 from woi.utils.threads import torch_threads
 
 # A field sampler draws tile μ for n envs: (n, start_x (n,), generator, step) -> (n, num_tiles).

@@ -14,6 +14,10 @@ import torch
 
 from woi.assets.scene import SceneConfig
 
+# What every backend accepts and flags (part of the interface, so both backends share it).
+MU_RANGE = (0.0, 2.0)          # accepted μ (the WoI training range is [0.1, 1.0])
+MAX_JOINT_SPEED = 200.0        # rad/s: beyond this a state is treated as exploded
+
 
 @dataclass
 class SimState:
@@ -69,3 +73,4 @@ class Backend(ABC):
 
     def close(self) -> None:  # noqa: B027 — optional hook
         """Release threads and buffers."""
+

@@ -20,7 +20,8 @@ from tqdm import tqdm
 
 from woi.assets import scene
 from woi.sim import stepping
-from woi.sim.mujoco_cpu import MU_RANGE, MujocoCpuBackend
+from woi.sim.base import MU_RANGE
+from woi.sim.mujoco_cpu import MujocoCpuBackend
 
 # The paper's evaluation μ (§4): each env gets one of them on all its tiles, round-robin.
 PAPER_EVAL_MUS = (0.1, 0.2, 0.3, 0.5, 0.8, 1.0)

@@ -24,12 +24,10 @@ import torch
 
 from woi.assets import scene
 from woi.assets.scene import SceneConfig
-from woi.sim.base import Backend, SimState
+from woi.sim.base import MAX_JOINT_SPEED, MU_RANGE, Backend, SimState
 from woi.sim.layout import ModelLayout
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-MU_RANGE = (0.0, 2.0)          # accepted μ (the WoI training range is [0.1, 1.0])
-MAX_JOINT_SPEED = 200.0        # rad/s: beyond this a state is treated as exploded
 
 
 class MujocoCpuBackend(Backend):
@@ -236,12 +234,3 @@ class MujocoCpuBackend(Backend):
         except Exception:
             pass
 
-
-def make_backend(cfg: SceneConfig, num_envs: int, backend: str = "mujoco_cpu", **kwargs) -> Backend:
-    """Backend factory by name."""
-    if backend == "mujoco_cpu":
-        return MujocoCpuBackend(cfg, num_envs, **kwargs)
-    if backend == "mujoco_warp":
-        from woi.sim.mujoco_warp import MujocoWarpBackend  # noqa: PLC0415 — optional, GPU
-        return MujocoWarpBackend(cfg, num_envs, **kwargs)
-    raise ValueError(f"unknown backend {backend!r}; choose 'mujoco_cpu' or 'mujoco_warp'")

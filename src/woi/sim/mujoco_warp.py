@@ -30,9 +30,8 @@ import torch
 
 from woi.assets import scene
 from woi.assets.scene import SceneConfig
-from woi.sim.base import Backend, SimState
+from woi.sim.base import MAX_JOINT_SPEED, MU_RANGE, Backend, SimState
 from woi.sim.layout import ModelLayout
-from woi.sim.mujoco_cpu import MAX_JOINT_SPEED, MU_RANGE
 
 # Model fields that get one row per world: what set_friction / set_gains / set_body_mass write.
 BATCHED_FIELDS = ("geom_friction", "actuator_gainprm", "actuator_biasprm", "body_mass", "body_inertia",
