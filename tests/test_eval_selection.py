@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -74,6 +75,17 @@ def test_mean_over_checkpoints_averages_score_and_rates():
         mean_over_checkpoints([])
 
 
+def test_method_means_pool_a_methods_runs_and_keep_each_runs_score():
+    from woi.eval.selection import method_means_over_runs
+    a = {"mu=0.1": result("mu=0.1", 40, 60)}     # score 50
+    b = {"mu=0.1": result("mu=0.1", 80, 80)}     # score 80
+    c = {"mu=0.1": result("mu=0.1", 20, 20)}     # score 20
+    got = method_means_over_runs({"woi": {"run1": [a, b], "run2": [c]}, "wo_vlm": {"run3": [a]}})
+    assert set(got) == {"woi"}                   # one run of a method: nothing to pool
+    assert got["woi"] == {"runs": 2, "checkpoints": 3, "score": 50.0, "mu=0.1 succ/surv": "46.7/53.3",
+                          "run_scores": [65.0, 20.0]}
+
+
 def test_woi_select_ranks_a_runs_checkpoints_and_averages_them(tmp_path):
     import json
 
@@ -90,3 +102,11 @@ def test_woi_select_ranks_a_runs_checkpoints_and_averages_them(tmp_path):
     assert mean["checkpoints"] == 2
     assert mean["score"] == round(sum(r["score"] for r in got["rows"]) / 2, 2)
     assert got["best"]["score"] == max(r["score"] for r in got["rows"])
+    assert got["method_means"] == {}              # one run per method
+
+    shutil.copytree(run, tmp_path / "run_b")      # a second run of the same method
+    assert main(["select", str(run), str(tmp_path / "run_b"), "--episodes", "2", "--scenarios", "mu=1.0",
+                 "--seed", "3", "--threads", "1", "--json", str(out)]) == 0
+    pooled = json.loads(out.read_text())["method_means"]["woi"]
+    assert pooled["runs"] == 2 and pooled["checkpoints"] == 4
+    assert pooled["run_scores"] == [mean["score"], mean["score"]]   # same checkpoints, same seed

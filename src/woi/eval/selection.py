@@ -86,6 +86,20 @@ def mean_over_checkpoints(per_checkpoint: list[dict[str, ScenarioResult]]) -> di
                                    f"{sum(r[sc].E_surv for r in per_checkpoint) / n:.1f}") for sc in scenarios}}
 
 
+def method_means_over_runs(by_method: dict[str, dict[str, list[dict[str, ScenarioResult]]]]) -> dict:
+    """For each method given with two or more runs: the mean over all of its runs' checkpoints, and each
+    run's own mean score. From-scratch runs of one method differ on ice by as much as methods do
+    (TRAINING.md item 44), so a method is compared by several runs, not one."""
+    out = {}
+    for method, runs in by_method.items():
+        if len(runs) < 2:
+            continue
+        every = [r for results in runs.values() for r in results]
+        out[method] = {"runs": len(runs), **mean_over_checkpoints(every),
+                       "run_scores": [mean_over_checkpoints(results)["score"] for results in runs.values()]}
+    return out
+
+
 def _select(args: argparse.Namespace) -> int:
     cfg = SelectionConfig(episodes=args.episodes, seed=args.seed,
                           scenarios=tuple(args.scenarios) if args.scenarios else SELECTION_SCENARIOS)
@@ -95,6 +109,7 @@ def _select(args: argparse.Namespace) -> int:
 
     from woi.rl.policy import load_policy  # noqa: PLC0415
     rows, means = [], {}
+    by_method: dict[str, dict[str, list]] = {}     # method -> run -> its checkpoints' results
     bar = tqdm(total=sum(len(paths) for paths in picks.values()), unit="ckpt", desc="select")
     for run, paths in picks.items():
         per_checkpoint = []
@@ -102,6 +117,7 @@ def _select(args: argparse.Namespace) -> int:
             policy = load_policy(path)
             score, results = score_policy(policy, cfg, nthread=args.threads)
             per_checkpoint.append(results)
+            by_method.setdefault(policy.exp.method, {}).setdefault(run, []).append(results)
             rows.append({"checkpoint": str(path), "iteration": policy.checkpoint.get("iteration"),
                          "env_steps": policy.checkpoint.get("env_steps"), "score": round(score, 2),
                          **{f"{n} succ/surv": f"{r.E_succ:.0f}/{r.E_surv:.0f}" for n, r in results.items()}})
@@ -112,11 +128,15 @@ def _select(args: argparse.Namespace) -> int:
     bar.close()
     for run, m in means.items():
         print(f"mean of {run}: " + " ".join(f"{k}={v}" for k, v in m.items()))
+    method_means = method_means_over_runs(by_method)
+    for method, m in method_means.items():
+        print(f"mean of method {method}: " + " ".join(f"{k}={v}" for k, v in m.items()))
     best = max(rows, key=lambda r: (r["score"], r["iteration"] or 0))
     print(f"best: {best['checkpoint']} (score {best['score']}; {cfg.episodes} episodes per scenario, seed {cfg.seed})")
     if args.json:
         Path(args.json).write_text(json.dumps({"config": vars(cfg) | {"scenarios": list(cfg.scenarios)},
-                                               "rows": rows, "best": best, "run_means": means}, indent=1))
+                                               "rows": rows, "best": best, "run_means": means,
+                                               "method_means": method_means}, indent=1))
     return 0
 
 
