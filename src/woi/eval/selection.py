@@ -94,8 +94,8 @@ def method_means_over_runs(by_method: dict[str, dict[str, list[dict[str, Scenari
     for method, runs in by_method.items():
         if len(runs) < 2:
             continue
-        every = [r for results in runs.values() for r in results]
-        out[method] = {"runs": len(runs), **mean_over_checkpoints(every),
+        pooled = [r for results in runs.values() for r in results]
+        out[method] = {"runs": len(runs), **mean_over_checkpoints(pooled),
                        "run_scores": [mean_over_checkpoints(results)["score"] for results in runs.values()]}
     return out
 
