@@ -73,4 +73,3 @@ class Backend(ABC):
 
     def close(self) -> None:  # noqa: B027 — optional hook
         """Release threads and buffers."""
-

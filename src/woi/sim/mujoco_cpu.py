@@ -233,4 +233,3 @@ class MujocoCpuBackend(Backend):
             self._pool.close()
         except Exception:
             pass
-
