@@ -143,6 +143,20 @@ def test_wrong_action_shape_names_both_shapes(shape):
     backend.close()
 
 
+def test_backend_names_load_no_physics_and_are_the_cli_choices():
+    """`woi train --help` offers the registry's names without importing torch or a backend."""
+    import subprocess  # noqa: PLC0415
+    import sys  # noqa: PLC0415
+    code = ("import argparse, sys, woi.rl.cli as c\n"
+            "sub = argparse.ArgumentParser().add_subparsers()\n"
+            "c.register(sub)\n"
+            "train = sub.choices['train']\n"
+            "print('torch' in sys.modules, 'woi.sim.mujoco_cpu' in sys.modules,\n"
+            "      next(a.choices for a in train._actions if a.dest == 'backend'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False False ('mujoco_cpu', 'mujoco_warp')"
+
+
 def test_unknown_backend_and_nan_reset_are_refused():
     with pytest.raises(ValueError, match="'bullet'"):
         make_backend(scene.CPU_SCENE, 1, backend="bullet")

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from woi.configs.presets import METHODS, PRESETS, experiment
+from woi.sim.backends import BACKENDS
 
 DEFAULT_ITERATIONS = 1500
 SCHEDULE_MARKER = "schedule.json"   # in a run dir: the --schedule it follows, checked on --resume
@@ -236,7 +237,7 @@ def register(sub) -> None:
                         "the shipped WoI policy's, for budget- and recipe-matched baselines and ablations; "
                         "shipped_dwl_cpu: the DWL-style baseline's (with --method dwl); "
                         "--set applies on top of every stage of the call")
-    p.add_argument("--backend", choices=("mujoco_cpu", "mujoco_warp"), default="mujoco_cpu",
+    p.add_argument("--backend", choices=BACKENDS, default="mujoco_cpu",
                    help="physics: native MuJoCo on CPU threads, or MuJoCo Warp (on the GPU when there is one)")
     p.set_defaults(func=_train)
 

@@ -1,16 +1,23 @@
-"""Choosing a physics backend by name: native MuJoCo on CPU threads, or MuJoCo Warp."""
+"""Choosing a physics backend by name: native MuJoCo on CPU threads, or MuJoCo Warp.
+
+Light to import (the backends load lazily), so that command-line parsers can offer `BACKENDS`
+without loading MuJoCo or torch for `woi --help`."""
 
 from __future__ import annotations
 
-from woi.assets.scene import SceneConfig
-from woi.sim.base import Backend
-from woi.sim.mujoco_cpu import MujocoCpuBackend
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from woi.assets.scene import SceneConfig
+    from woi.sim.base import Backend
 
 BACKENDS = ("mujoco_cpu", "mujoco_warp")
 
 
 def make_backend(cfg: SceneConfig, num_envs: int, backend: str = "mujoco_cpu", **kwargs) -> Backend:
+    # Each backend loads its physics library only when it is chosen.
     if backend == "mujoco_cpu":
+        from woi.sim.mujoco_cpu import MujocoCpuBackend  # noqa: PLC0415
         return MujocoCpuBackend(cfg, num_envs, **kwargs)
     if backend == "mujoco_warp":
         from woi.sim.mujoco_warp import MujocoWarpBackend  # noqa: PLC0415 — optional, wants a GPU
