@@ -1,7 +1,7 @@
 """Choosing a physics backend by name: native MuJoCo on CPU threads, or MuJoCo Warp.
 
 Light to import (the backends load lazily), so that command-line parsers can offer `BACKENDS`
-without loading MuJoCo or torch for `woi --help`."""
+without loading torch or a backend for `woi --help`."""
 
 from __future__ import annotations
 
