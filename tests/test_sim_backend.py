@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -145,8 +147,6 @@ def test_wrong_action_shape_names_both_shapes(shape):
 
 def test_backend_names_load_no_physics_and_are_the_cli_choices():
     """`woi train --help` offers the registry's names without importing torch or a backend."""
-    import subprocess  # noqa: PLC0415
-    import sys  # noqa: PLC0415
     code = ("import argparse, sys, woi.rl.cli as c\n"
             "sub = argparse.ArgumentParser().add_subparsers()\n"
             "c.register(sub)\n"
