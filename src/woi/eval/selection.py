@@ -109,7 +109,7 @@ def _select(args: argparse.Namespace) -> int:
 
     from woi.rl.policy import load_policy  # noqa: PLC0415
     rows, means = [], {}
-    by_method: dict[str, dict[str, list]] = {}     # method -> run -> its checkpoints' results
+    by_method: dict[str, dict[str, list]] = {}     # method -> run -> its checkpoints' results, of that method
     bar = tqdm(total=sum(len(paths) for paths in picks.values()), unit="ckpt", desc="select")
     for run, paths in picks.items():
         per_checkpoint = []
@@ -117,12 +117,12 @@ def _select(args: argparse.Namespace) -> int:
             policy = load_policy(path)
             score, results = score_policy(policy, cfg, nthread=args.threads)
             per_checkpoint.append(results)
+            by_method.setdefault(policy.exp.method, {}).setdefault(run, []).append(results)
             rows.append({"checkpoint": str(path), "iteration": policy.checkpoint.get("iteration"),
                          "env_steps": policy.checkpoint.get("env_steps"), "score": round(score, 2),
                          **{f"{n} succ/surv": f"{r.E_succ:.0f}/{r.E_surv:.0f}" for n, r in results.items()}})
             tqdm.write(" ".join(f"{k}={v}" for k, v in rows[-1].items()))
             bar.update()
-        by_method.setdefault(policy.exp.method, {})[run] = per_checkpoint   # a run is one method
         if len(paths) > 1:
             means[run] = mean_over_checkpoints(per_checkpoint)
     bar.close()
