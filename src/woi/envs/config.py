@@ -193,7 +193,9 @@ class RewardConfig:
     # Friction-aware speed target (this project's; 0 = the paper's plain tracking): tracking_lin_vel
     # asks for at most this × μ_contact m/s, e.g. 4.0 → 0.4 m/s on μ = 0.1, the full 1 m/s from μ = 0.25.
     # Measured motive: the shipped policy survives μ = 0.1 more often under a slower command (TRAINING.md
-    # item 30); fine-tunes with it did not slow the walk on ice (item 31).
+    # item 30); fine-tunes with it did not slow the walk on ice (item 31); from scratch with 4.0 it taught a
+    # stand-still gait that spread to every floor (item 49: under tracking_sigma 0.5 standing earns 73 % of
+    # the capped tracking reward on μ = 0.1, 14 % of the uncapped).
     safe_speed_per_mu: float = 0.0
 
     def validate(self, known_terms) -> None:
