@@ -11,6 +11,7 @@ import torch
 from tqdm import tqdm
 
 import woi.eval.runner as runner
+from woi.cli import build_parser, console_main
 from woi.cli import main as woi_main
 from woi.configs.presets import experiment
 from woi.envs.friction import field_from_segments, tile_centres
@@ -108,12 +109,23 @@ def test_bad_scenarios_fail_before_simulation():
         EvalConfig(scenarios=("frobnicate",))
 
 
+def test_the_console_reports_a_bad_value_in_one_line(monkeypatch, capsys):
+    monkeypatch.setattr("sys.argv", ["woi", "eval", "--scenarios", "mu=2.5", "--episodes", "1"])
+    assert console_main() == 2
+    err = capsys.readouterr().err
+    assert err.startswith("woi eval: error: ") and "mu=2.5" in err and "Traceback" not in err
+
+
+def test_eval_does_not_write_into_the_committed_results_by_default():
+    assert build_parser().parse_args(["eval"]).out == "runs/eval"   # results/ is make_results.sh's
+
+
 def test_checkpoint_of_another_preset_is_refused_before_simulation(checkpoint, tmp_path):
     with pytest.raises(ValueError, match="preset 'cpu'.*'paper'"):
         woi_main(["eval", str(checkpoint), "--preset", "paper", "--episodes", "1", "--out", str(tmp_path)])
 
 
-def test_eval_saves_each_scenario_and_joins_a_split_suite(checkpoint, tmp_path, monkeypatch):
+def test_eval_saves_each_scenario_and_joins_a_split_suite(checkpoint, tmp_path, monkeypatch, capsys):
     def results():
         data = json.loads((tmp_path / "results_woi.json").read_text())
         return data["metadata"]["eval"]["scenarios"], data["results"]["woi"]
@@ -142,6 +154,8 @@ def test_eval_saves_each_scenario_and_joins_a_split_suite(checkpoint, tmp_path, 
     assert "mu=1.0" in (tmp_path / "table2.md").read_text()
 
     more_episodes = ["eval", str(checkpoint), "--episodes", "2", "--num-envs", "1", "--out", str(tmp_path)]
+    capsys.readouterr()
     assert woi_main(more_episodes + ["--scenarios", "mu=0.5"]) == 0  # another protocol replaces the file
+    assert "results_woi.json: replacing the evaluation of" in capsys.readouterr().out   # and says so
     names, rows = results()
     assert names == ["mu=0.5"] and rows["mu=0.5"]["n_episodes"] == 2

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # (module, what it adds) — a module that fails to import (an optional extra missing) only loses its
@@ -48,5 +49,18 @@ def main(argv: list[str] | None = None) -> int:
     return int(args.func(args) or 0)
 
 
+def console_main() -> int:
+    """The `woi` console script: `main`, with a bad value reported as one line naming it (every
+    config and scenario check raises ValueError) instead of a traceback; WOI_DEBUG=1 shows the traceback."""
+    try:
+        return main()
+    except ValueError as err:
+        if os.environ.get("WOI_DEBUG"):
+            raise
+        command = next((a for a in sys.argv[1:] if not a.startswith("-")), "")
+        print(f"woi {command}: error: {err}\n(WOI_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return 2
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console_main())

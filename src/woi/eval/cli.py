@@ -92,6 +92,9 @@ def _earlier_scenarios(results_path: Path, bands_path: Path, meta: dict, key: st
         return {}, {}
     earlier_meta, _ = tables.results_metadata(results_path)
     if identity(earlier_meta) != identity(meta):
+        print(f"{results_path}: replacing the evaluation of {earlier_meta.get('checkpoint')} "
+              f"({earlier_meta.get('eval', {}).get('episodes')} episodes per scenario) made under another "
+              "checkpoint or protocol")
         return {}, {}
     results = tables.load_results(results_path).get(key, {})
     bands = plots.load_speed_bands(bands_path) if bands_path.exists() else {}
@@ -159,8 +162,10 @@ def register(sub) -> None:
     p = sub.add_parser("eval", help="the paper's scenario suite → Table 2/3-style tables and plots")
     p.add_argument("checkpoints", nargs="*", default=[],
                    help=f"checkpoint files or run directories (default: the shipped {SHIPPED_POLICY.name})")
-    p.add_argument("--out", default="results",
-                   help="output folder; its results_*.json join in the tables, and a method's file gains the "
+    # Not results/: that folder holds the committed tables, which scripts/make_results.sh regenerates.
+    p.add_argument("--out", default="runs/eval",
+                   help="output folder (default runs/eval); its results_*.json join in the tables, and a "
+                        "method's file gains the "
                         "scenarios of a later call on the same checkpoint and protocol (each scenario is "
                         "saved as it finishes)")
     p.add_argument("--num-envs", type=int, default=100, help="episodes simulated in parallel")
