@@ -321,16 +321,22 @@ def test_bridge_end_to_end_over_loopback_dds():
             seq = bridge.start_sequence(StartConfig(zero_torque_s=0.1, ramp_s=0.5, hold_s=0.4))
             loop = FixedRateLoop(RateConfig(hz=50))
             loop.start()
+            sent = 0
             while not seq.done and loop.index < 200:
                 st = bridge.latest()
                 status = safety.check(st)
                 assert status.ok, status.reason
                 bridge.send(safety.filter(seq.step(st, time.monotonic())))
+                sent += 1
                 loop.wait()
             assert seq.done
             assert not bridge.loop_watchdog_tripped, "the 50 Hz loop stalled > 0.3 s"
+            # The 1 s sequence is timed, so a starved process sends fewer than 50 ticks (CI under load:
+            # 36); what must hold is that the commands sent arrive, intact.
+            assert sent >= 10
+            assert poll_until(lambda: fake.report()["n_cmd"] >= 0.9 * sent, 2.0)
             rep = fake.report()
-            assert rep["n_cmd"] >= 40 and rep["n_bad_crc"] == 0
+            assert rep["n_bad_crc"] == 0
             # The newest stiff command (the loop watchdog may already be damping: see step 4).
             last = rep["last_stiff"]
             assert last["mode_machine"] == MODE_MACHINE and last["mode_pr"] == 0

@@ -198,7 +198,9 @@ def test_deploy_real_drives_the_loopback_fake_robot(ckpt):
     finally:
         fake.close()
     assert report.safety_mode == "active", (report.safety_reason, report.safety_trips)
-    assert report.start_ticks >= 20                      # 0.6 s of start sequence at 50 Hz (minus starvation)
+    # 0.6 s of timed start sequence: 30 ticks at 50 Hz, fewer when the 2 cores starve the process (18 seen
+    # beside a training run), so the count is not a timing check; the policy taking over after it is.
+    assert report.start_ticks >= 5
     assert report.policy is not None and report.policy.ticks >= 10
     assert report.policy.mu_status == {"fixed": report.policy.ticks}
     assert rep["n_bad_crc"] == 0 and rep["n_cmd"] >= report.start_ticks + report.policy.ticks
