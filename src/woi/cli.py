@@ -24,7 +24,8 @@ SUBCOMMAND_MODULES = (
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="woi", description=__doc__)
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    # Not dest="command": eval, play and deploy have a --command (the velocity command) that would overwrite it.
+    sub = parser.add_subparsers(dest="subcommand", metavar="COMMAND")
     missing = []
     for name in SUBCOMMAND_MODULES:
         try:
@@ -40,26 +41,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, one_line_errors: bool = False) -> int:
+    """Parse and dispatch. With `one_line_errors` (the console script) a bad value is reported as one
+    line naming it (every config and scenario check raises ValueError) instead of a traceback;
+    WOI_DEBUG=1 shows the traceback."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except ValueError as err:
+        if not one_line_errors or os.environ.get("WOI_DEBUG"):
+            raise
+        print(f"woi {args.subcommand}: error: {err}\n(WOI_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return 2
 
 
 def console_main() -> int:
-    """The `woi` console script: `main`, with a bad value reported as one line naming it (every
-    config and scenario check raises ValueError) instead of a traceback; WOI_DEBUG=1 shows the traceback."""
-    try:
-        return main()
-    except ValueError as err:
-        if os.environ.get("WOI_DEBUG"):
-            raise
-        command = next((a for a in sys.argv[1:] if not a.startswith("-")), "")
-        print(f"woi {command}: error: {err}\n(WOI_DEBUG=1 shows the traceback)", file=sys.stderr)
-        return 2
+    """The `woi` console script."""
+    return main(one_line_errors=True)
 
 
 if __name__ == "__main__":

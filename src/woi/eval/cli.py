@@ -165,9 +165,8 @@ def register(sub) -> None:
     # Not results/: that folder holds the committed tables, which scripts/make_results.sh regenerates.
     p.add_argument("--out", default="runs/eval",
                    help="output folder (default runs/eval); its results_*.json join in the tables, and a "
-                        "method's file gains the "
-                        "scenarios of a later call on the same checkpoint and protocol (each scenario is "
-                        "saved as it finishes)")
+                        "method's file gains the scenarios of a later call on the same checkpoint and protocol "
+                        "(each scenario is saved as it finishes)")
     p.add_argument("--num-envs", type=int, default=100, help="episodes simulated in parallel")
     p.add_argument("--threads", type=thread_count, default=None,
                    help="MuJoCo threads (default: all cores; 1 beside a training run). The results do not "
