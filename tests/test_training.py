@@ -210,6 +210,13 @@ def test_schedule_stages_must_end_in_order():
         Schedule("cpu", (Stage(5), Stage(3)))
 
 
+def test_a_cpu_schedule_carries_over_to_the_waist_preset_but_not_to_the_paper_preset():
+    from woi.rl.schedule import get_schedule
+    schedule = get_schedule("shipped_woi_cpu")
+    assert schedule.fits("cpu") and schedule.fits("cpu_waist")   # cpu_waist: cpu's envs, steps and dt
+    assert not schedule.fits("paper")
+
+
 @pytest.mark.parametrize("name, checkpoint", [("shipped_woi_cpu", "cpu_woi.pt"), ("shipped_dwl_cpu", "cpu_dwl.pt")])
 def test_shipped_checkpoint_holds_its_schedules_settings(name, checkpoint):
     from woi.rl.checkpoint import SHIPPED_POLICY

@@ -155,7 +155,7 @@ def _schedule_stages(args: argparse.Namespace, run_dir: Path) -> tuple:
         raise SystemExit(f"--iterations {args.iterations} with --schedule {args.schedule}: "
                          "the schedule says where training stops; drop --iterations")
     schedule = get_schedule(args.schedule)
-    if schedule.preset != args.preset:
+    if not schedule.fits(args.preset):
         raise SystemExit(f"schedule {args.schedule} is tuned for --preset {schedule.preset}, "
                          f"not {args.preset}")
     if args.num_envs or args.steps_per_env:
