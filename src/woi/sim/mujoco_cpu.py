@@ -186,14 +186,19 @@ class MujocoCpuBackend(Backend):
         new_sens = self._out_sens[:, -1]
         expected_time = time_before + self.cfg.decimation * self.cfg.timestep
         # MuJoCo resets a diverging mjData itself (time goes back to 0); catch that, NaNs and explosions.
+        # (A NaN joint speed compares False with the bound, but the isfinite test has caught it already.)
         unstable = (~np.isfinite(new_state).all(axis=1) | ~np.isfinite(new_sens).all(axis=1)
                     | (np.abs(new_state[:, 0] - expected_time) > 0.5 * self.cfg.timestep)
-                    | (np.abs(np.nan_to_num(new_state[:, self._qvel], nan=np.inf)) > MAX_JOINT_SPEED).any(axis=1)
+                    | (np.abs(new_state[:, self._qvel]) > MAX_JOINT_SPEED).any(axis=1)
                     | bad_input)
-        good = ~unstable
-        self._state[good] = new_state[good]
-        self._sens[good] = new_sens[good]
-        self._unstable = unstable   # unstable envs keep their last good state until the env resets them
+        if unstable.any():   # unstable envs keep their last good state until the env resets them
+            good = ~unstable
+            self._state[good] = new_state[good]
+            self._sens[good] = new_sens[good]
+        else:
+            self._state[:] = new_state
+            self._sens[:] = new_sens
+        self._unstable = unstable
         return self.state()
 
     # ------------------------------------------------------------------ outputs
