@@ -15,6 +15,9 @@ from woi.envs.config import EnvConfig
 from woi.rl.config import ModelConfig, TrainConfig
 
 PRESETS = ("cpu", "cpu_waist", "paper")
+# Presets that differ from another only in the robot model (same envs, steps per env, timestep), so that
+# schedules tuned for the other carry over.
+ROBOT_MODEL_VARIANT_OF = {"cpu_waist": "cpu"}
 METHODS = ("woi", "wo_vlm", "wo_estimator", "wo_both", "woi_1dcnn", "woi_lstm", "legged_gym", "dwl")
 
 

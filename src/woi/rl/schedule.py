@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from itertools import pairwise
 
+from woi.configs.presets import ROBOT_MODEL_VARIANT_OF
+
 
 @dataclass(frozen=True)
 class Stage:
@@ -58,10 +60,6 @@ SHIPPED_DWL_CPU: tuple[Stage, ...] = (
 )
 
 
-# Presets that differ from another only in the robot model, so that its schedules carry over.
-PRESET_FAMILY = {"cpu_waist": "cpu"}
-
-
 @dataclass(frozen=True)
 class Schedule:
     """Stages for one preset: the overrides are tuned to its envs, steps per env and timestep."""
@@ -72,7 +70,7 @@ class Schedule:
     def fits(self, preset: str) -> bool:
         """Whether `preset` may follow it: its own, or one that is a robot-model diff of it (cpu_waist
         is the cpu preset with the waist yaw unlocked: same envs, steps per env and timestep)."""
-        return preset == self.preset or PRESET_FAMILY.get(preset) == self.preset
+        return preset == self.preset or ROBOT_MODEL_VARIANT_OF.get(preset) == self.preset
 
     def __post_init__(self) -> None:
         ends = [s.until for s in self.stages]
