@@ -10,13 +10,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-from woi.assets.scene import CPU_SCENE, CPU_WAIST_SCENE, PAPER_SCENE
+from woi.assets.scene import CPU_SCENE, PAPER_SCENE, scene_config
 from woi.envs.config import EnvConfig
 from woi.rl.config import ModelConfig, TrainConfig
 
 PRESETS = ("cpu", "cpu_waist", "paper")
-# Presets that differ from another only in the robot model (same envs, steps per env, timestep), so that
-# schedules tuned for the other carry over.
+# Presets that are another preset with only the robot model changed (same envs, steps per env, timestep,
+# training settings), so that schedules tuned for the other carry over.
 ROBOT_MODEL_VARIANT_OF = {"cpu_waist": "cpu"}
 METHODS = ("woi", "wo_vlm", "wo_estimator", "wo_both", "woi_1dcnn", "woi_lstm", "legged_gym", "dwl")
 
@@ -37,8 +37,8 @@ def env_config(preset: str) -> EnvConfig:
         env = EnvConfig(scene=CPU_SCENE, num_envs=256)
         env.friction = replace(env.friction, curriculum_start_low=0.6, curriculum_steps=36_000)
         return env
-    if preset == "cpu_waist":
-        return replace(env_config("cpu"), scene=CPU_WAIST_SCENE)
+    if preset in ROBOT_MODEL_VARIANT_OF:
+        return replace(env_config(ROBOT_MODEL_VARIANT_OF[preset]), scene=scene_config(preset))
     if preset == "paper":
         # mjlab's per-joint action scale 0.25·effort/kp is ~0.55–0.9 rad for the legs; we keep one
         # scalar (0.25 rad, unitree_rl_gym) so both presets share the action semantics.
@@ -76,7 +76,7 @@ def _method_diff(method: str, env: EnvConfig, model: ModelConfig) -> tuple[EnvCo
 def experiment(preset: str = "cpu", method: str = "woi") -> Experiment:
     env = env_config(preset)
     train = TrainConfig()
-    if preset in ("cpu", "cpu_waist"):
+    if ROBOT_MODEL_VARIANT_OF.get(preset, preset) == "cpu":
         # 2 PPO epochs, not rsl_rl's 5: over the whole 35M-step schedule the curves per env step match
         # and the ice checkpoints were no worse, at 1.33x the wall-clock speed (TRAINING.md item 44).
         train = replace(train, ppo=replace(train.ppo, num_learning_epochs=2))
