@@ -11,7 +11,7 @@ from woi.configs.presets import experiment
 from woi.envs import observations as ob
 from woi.rl.policy import experiment_from_checkpoint, load_policy
 from woi.rl.trainer import Trainer
-from woi.rl.widen import widen_checkpoint
+from woi.rl.widen import add_mu_pred, widen_checkpoint
 
 
 def _random_state(joints: int, gen: torch.Generator, like: tuple | None = None):
@@ -144,3 +144,67 @@ def test_woi_widen_writes_a_run_to_resume_and_refuses_to_overwrite_one(widened, 
     assert (written["preset"], written["num_actions"]) == ("cpu_waist", 13)
     with pytest.raises(SystemExit, match="already holds a run"):
         main(["widen", str(tmp_path / "cpu.pt"), "--preset", "cpu_waist", "--run-dir", str(run)])
+
+
+# ---------------------------------------------------------------- the μ_pred input added (wo_vlm → woi)
+@pytest.fixture(scope="module")
+def with_mu_pred(tmp_path_factory):
+    exp = experiment("cpu", "wo_vlm")
+    exp.env.num_envs, exp.train.num_steps_per_env = 8, 4
+    trainer = Trainer(exp, tmp_path_factory.mktemp("wo_vlm"), quiet=True)
+    trainer.learn(2)
+    old = trainer.state_dict()
+    trainer.close()
+    return old, add_mu_pred(old)
+
+
+def test_added_mu_pred_makes_a_woi_run_that_reads_the_vlm(with_mu_pred):
+    old, new = with_mu_pred
+    assert (old["method"], new["method"], new["iteration"]) == ("wo_vlm", "woi", old["iteration"])
+    exp = experiment_from_checkpoint(new)
+    assert exp.env.oracle.enabled and exp.train.model.use_mu_pred and exp.env.num_envs == 8
+    assert new["rsl_cfg"]["actor"]["use_mu_pred"] and new["history"] == old["history"]
+
+
+def test_added_mu_pred_acts_as_the_old_policy_whatever_mu_pred_reads(with_mu_pred, tmp_path):
+    old_state, new_state = with_mu_pred
+    torch.save(old_state, tmp_path / "old.pt")
+    torch.save(new_state, tmp_path / "new.pt")
+    old, new = load_policy(tmp_path / "old.pt"), load_policy(tmp_path / "new.pt")
+    gen = torch.Generator().manual_seed(3)
+    obs = TensorDict({k: torch.randn(6, *v, generator=gen) for k, v in new_state["obs_shapes"].items()},
+                     batch_size=[6])
+    before = old.act(obs)
+    obs["mu_pred"] = torch.rand(6, 1, generator=gen)
+    assert torch.allclose(new.act(obs), before, atol=1e-6)
+    assert new.actor.use_mu_pred and not old.actor.use_mu_pred
+
+
+def test_added_mu_pred_critic_ignores_mu_pred_at_first_and_trains(with_mu_pred, tmp_path):
+    _, new_state = with_mu_pred
+    mu_col = ob.actor_dim(12)
+    critic = new_state["alg"]["critic_state_dict"]
+    assert torch.equal(critic["mlp.0.weight"][:, mu_col], torch.zeros(critic["mlp.0.weight"].shape[0]))
+    assert float(critic["obs_normalizer._std"][0, mu_col]) == 1.0   # not the constant input's zero spread
+    trainer = Trainer(experiment_from_checkpoint(new_state), tmp_path / "woi", resume=True, quiet=True,
+                      checkpoint=new_state)
+    rows = trainer.learn(1)
+    assert trainer.iteration == new_state["iteration"] + 1 and torch.isfinite(torch.tensor(rows[-1]["loss/value"]))
+    trainer.close()
+
+
+def test_add_mu_pred_refuses_a_method_that_has_it(widened):
+    old, _ = widened
+    with pytest.raises(ValueError, match="method 'woi' has no"):
+        add_mu_pred(old)
+
+
+def test_woi_widen_add_mu_pred_writes_a_woi_run(with_mu_pred, tmp_path, capsys):
+    from woi.cli import main
+
+    old_state, _ = with_mu_pred
+    torch.save(old_state, tmp_path / "wo_vlm.pt")
+    assert main(["widen", str(tmp_path / "wo_vlm.pt"), "--add-mu-pred", "--run-dir", str(tmp_path / "r")]) == 0
+    assert "woi train --preset cpu --method woi" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="exactly one of"):
+        main(["widen", str(tmp_path / "wo_vlm.pt"), "--run-dir", str(tmp_path / "r2")])

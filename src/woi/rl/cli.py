@@ -194,17 +194,23 @@ def _curves(args: argparse.Namespace) -> int:
 
 def _widen(args: argparse.Namespace) -> int:
     from woi.rl.checkpoint import load_checkpoint, save_checkpoint  # noqa: PLC0415
-    from woi.rl.widen import widen_checkpoint  # noqa: PLC0415
+    from woi.rl.widen import add_mu_pred, widen_checkpoint  # noqa: PLC0415
 
+    if (args.preset is None) == (not args.add_mu_pred):
+        raise SystemExit("woi widen: give exactly one of --preset (more joints) and --add-mu-pred (the μ_pred input)")
     latest = Path(args.run_dir) / "checkpoints" / "latest.pt"
     if latest.exists():
         raise SystemExit(f"{args.run_dir} already holds a run; choose another --run-dir")
     old = load_checkpoint(args.checkpoint)
-    state = widen_checkpoint(old, args.preset)
+    if args.add_mu_pred:
+        state = add_mu_pred(old)
+        what = f"{old['method']} -> {state['method']} (μ_pred's weights start at zero)"
+    else:
+        state = widen_checkpoint(old, args.preset)
+        what = f"widened to {args.preset} ({old['num_actions']} -> {state['num_actions']} actions)"
     save_checkpoint(state, latest)
-    print(f"wrote {latest}: {old['preset']} iteration {old['iteration']} widened to {args.preset} "
-          f"({old['num_actions']} -> {state['num_actions']} actions). Continue it with\n"
-          f"  woi train --preset {args.preset} --method {state['method']} --run-dir {args.run_dir} --resume "
+    print(f"wrote {latest}: {old['preset']}/{old['method']} iteration {old['iteration']} {what}. Continue it with\n"
+          f"  woi train --preset {state['preset']} --method {state['method']} --run-dir {args.run_dir} --resume "
           f"--iterations N")
     return 0
 
@@ -241,10 +247,13 @@ def register(sub) -> None:
                    help="physics: native MuJoCo on CPU threads, or MuJoCo Warp (on the GPU when there is one)")
     p.set_defaults(func=_train)
 
-    w = sub.add_parser("widen", help="start a run of a preset with more joints (cpu_waist) from a trained "
-                                     "checkpoint of one with fewer (cpu): the weights carry over")
+    w = sub.add_parser("widen", help="start a run from a trained checkpoint with more inputs and outputs: a preset "
+                                     "with more joints (cpu -> cpu_waist), or the μ_pred input added (wo_vlm -> "
+                                     "woi); the weights carry over")
     w.add_argument("checkpoint")
-    w.add_argument("--preset", choices=PRESETS, required=True)
+    w.add_argument("--preset", choices=PRESETS, default=None, help="the preset with more joints")
+    w.add_argument("--add-mu-pred", action="store_true",
+                   help="continue a run without the VLM's μ_pred input (wo_vlm, wo_both) as the method with it")
     w.add_argument("--run-dir", required=True)
     w.set_defaults(func=_widen)
 
