@@ -144,6 +144,23 @@ def test_cached_detached_features_give_the_same_update(tmp_path, method):
         assert torch.allclose(value, runs[False][name], atol=2e-5), name
 
 
+def test_woi_update_takes_the_estimates_made_while_acting(tmp_path):
+    # The estimator runs once per rollout step and in the auxiliary minibatches, not once more over the
+    # whole rollout in the update; DWL's latent (its normaliser moves while acting) is still recomputed.
+    calls = {}
+    for method in ("woi", "dwl"):
+        trainer = Trainer(tiny(method=method), tmp_path / method, quiet=True)
+        module = trainer.alg.actor.estimator if method == "woi" else trainer.alg.actor.world_encoder
+        calls[method] = []
+        module.register_forward_hook(lambda m, args, out, seen=calls[method]: seen.append(out.shape[0]))
+        trainer.learn(1)
+    exp = tiny()
+    steps, envs = exp.train.num_steps_per_env, exp.env.num_envs
+    aux = exp.train.ppo.aux_epochs * exp.train.ppo.aux_mini_batches
+    assert calls["woi"] == [envs] * steps + [steps * envs // exp.train.ppo.aux_mini_batches] * aux
+    assert steps * envs in calls["dwl"]
+
+
 def test_resume_with_a_fixed_schedule_uses_the_configured_learning_rate(tmp_path):
     Trainer(tiny(), tmp_path / "r", quiet=True).learn(1)          # adaptive: the rate moved from 1e-3
     exp = tiny()

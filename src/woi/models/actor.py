@@ -44,6 +44,10 @@ class WoIActor(MLPModel):
     """Groups: `policy` (B, D) is required; `history` (B, 3, J, L), `mu_pred` (B, 1) and `estimator`
     (B, L_est, D_est) are read when present in the actor's observation set and enabled."""
 
+    # μ_est depends on the estimator's weights only (no normaliser), which AuxiliaryPPO changes after the
+    # PPO epochs: the values computed while acting can stand in for a recomputation in the update.
+    features_fixed_during_rollout = True
+
     def __init__(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str, output_dim: int,
                  hidden_dims=(256, 128, 64), activation: str = "elu", obs_normalization: bool = True,
                  distribution_cfg: dict | None = None, history_encoder: str = "cnn2d", latent_dim: int = 32,

@@ -28,6 +28,28 @@ class AuxiliaryPPO(PPO):
         self.aux_optimizer = torch.optim.Adam(params, lr=aux_learning_rate) if params else None
         self.aux_epochs = aux_epochs
         self.aux_mini_batches = aux_mini_batches
+        self._acting_features: torch.Tensor | None = None   # (T, N, d), written by act
+
+    def _reuses_acting_features(self) -> bool:
+        """Whether the update can take the detached features the rollout computed while acting: they are
+        the same numbers when the modules behind them do not change during the rollout (WoI's estimator;
+        not DWL's encoder, whose history normaliser is updated at every step)."""
+        return (self.cache_detached_features and self.aux_optimizer is not None
+                and getattr(self.actor, "features_fixed_during_rollout", False))
+
+    def act(self, obs):
+        if not self._reuses_acting_features():
+            return super().act(obs)
+        features = self.actor.detached_features(obs)
+        steps, envs = self.storage.observations.batch_size
+        if self._acting_features is None or self._acting_features.shape[:2] != (steps, envs):
+            self._acting_features = torch.zeros(steps, envs, features.shape[-1], device=features.device)
+        self._acting_features[self.storage.step] = features
+        acting = obs.copy()                     # a shallow copy: the env's obs stays as it is
+        acting[CACHED_FEATURES] = features      # the actor reads them instead of running the estimator again
+        actions = super().act(acting)
+        self.transition.observations = obs      # the storage holds the observation groups only
+        return actions
 
     def update_auxiliary(self) -> dict[str, float]:
         if self.aux_optimizer is None:
@@ -66,9 +88,13 @@ class AuxiliaryPPO(PPO):
             keys = ((set(self.actor.obs_groups) - set(self.actor.detached_inputs()))
                     | set(self.critic.obs_groups))
             obs = storage_obs.select(*sorted(keys))
-            with torch.no_grad():
-                features = self.actor.detached_features(storage_obs.flatten(0, 1))
-            obs[CACHED_FEATURES] = features.reshape(*storage_obs.batch_size, -1)
+            if self._reuses_acting_features():
+                # A clone: acting ran in inference mode, and an inference tensor cannot be saved for backward.
+                obs[CACHED_FEATURES] = self._acting_features.clone()
+            else:
+                with torch.no_grad():
+                    features = self.actor.detached_features(storage_obs.flatten(0, 1))
+                obs[CACHED_FEATURES] = features.reshape(*storage_obs.batch_size, -1)
             self.storage.observations = obs
         try:
             losses = super().update()
