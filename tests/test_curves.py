@@ -28,7 +28,7 @@ def test_history_from_run_dir_and_checkpoint(tmp_path):
     with pytest.raises(FileNotFoundError, match="without curve.json"):
         load_history(tmp_path)
     shipped = load_history("src/woi/checkpoints/cpu_woi.pt")
-    assert shipped[-1]["iteration"] == 5700 and shipped[-1]["env_steps"] == 35_020_800
+    assert shipped[-1]["iteration"] == 6400 and shipped[-1]["env_steps"] == 39_321_600
 
 
 def test_overlay_writes_png_and_rejects_bad_axes(tmp_path):

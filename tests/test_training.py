@@ -234,7 +234,8 @@ def test_a_cpu_schedule_carries_over_to_the_waist_preset_but_not_to_the_paper_pr
     assert not schedule.fits("paper")
 
 
-@pytest.mark.parametrize("name, checkpoint", [("shipped_woi_cpu", "cpu_woi.pt"), ("shipped_dwl_cpu", "cpu_dwl.pt")])
+@pytest.mark.parametrize("name, checkpoint", [("woi_from_wo_vlm_cpu", "cpu_woi.pt"),
+                                              ("shipped_woi_cpu", "cpu_wo_vlm.pt"), ("shipped_dwl_cpu", "cpu_dwl.pt")])
 def test_shipped_checkpoint_holds_its_schedules_settings(name, checkpoint):
     from woi.rl.checkpoint import SHIPPED_POLICY
     from woi.rl.cli import parse_override_value
@@ -243,8 +244,10 @@ def test_shipped_checkpoint_holds_its_schedules_settings(name, checkpoint):
     shipped = load_checkpoint(SHIPPED_POLICY.parent / checkpoint)
     # The schedule is the budget; the shipped checkpoint was selected within it (WoI's at its end).
     assert shipped["iteration"] <= stages[-1].until
-    if name == "shipped_woi_cpu":
+    if checkpoint == "cpu_woi.pt":
         assert stages[-1].until == shipped["iteration"]
+        assert shipped["lineage"][0]["method"] == "wo_vlm"     # its run started as the shipped w/o VLM one
+        assert shipped["lineage"][0]["iteration"] == get_schedule(name).starts_at
     _, final = overrides_at(stages, shipped["iteration"] - 1)
     got = shipped["experiment"]
     last = dict(item.split("=") for item in final)     # a later stage's setting wins
@@ -255,6 +258,13 @@ def test_shipped_checkpoint_holds_its_schedules_settings(name, checkpoint):
         want = parse_override_value(value)        # as `woi train --set` reads it
         assert (list(node) if isinstance(node, tuple) else node) == want, (path, node, value)
     assert overrides_at(stages, stages[-1].until) is None
+
+
+def test_a_schedule_that_continues_a_trained_run_refuses_to_start_one(tmp_path):
+    from woi.cli import main
+    with pytest.raises(SystemExit, match="continues a trained run at iteration 5650"):
+        main(["train", "--preset", "cpu", "--method", "woi", "--run-dir", str(tmp_path / "r"),
+              "--schedule", "woi_from_wo_vlm_cpu"])
 
 
 def test_dwl_schedule_widens_from_leggedgyms_range_to_dwls():

@@ -164,6 +164,7 @@ def test_added_mu_pred_makes_a_woi_run_that_reads_the_vlm(with_mu_pred):
     exp = experiment_from_checkpoint(new)
     assert exp.env.oracle.enabled and exp.train.model.use_mu_pred and exp.env.num_envs == 8
     assert new["rsl_cfg"]["actor"]["use_mu_pred"] and new["history"] == old["history"]
+    assert [(e["method"], e["iteration"]) for e in new["lineage"]] == [("wo_vlm", old["iteration"])]
 
 
 def test_added_mu_pred_acts_as_the_old_policy_whatever_mu_pred_reads(with_mu_pred, tmp_path):
@@ -190,6 +191,7 @@ def test_added_mu_pred_critic_ignores_mu_pred_at_first_and_trains(with_mu_pred, 
                       checkpoint=new_state)
     rows = trainer.learn(1)
     assert trainer.iteration == new_state["iteration"] + 1 and torch.isfinite(torch.tensor(rows[-1]["loss/value"]))
+    assert trainer.state_dict()["lineage"] == new_state["lineage"]    # later checkpoints keep where it came from
     trainer.close()
 
 

@@ -91,7 +91,7 @@ def _train(args: argparse.Namespace) -> int:
     this call (give it again when resuming)."""
     import time  # noqa: PLC0415
 
-    from woi.rl.schedule import Stage, overrides_at  # noqa: PLC0415
+    from woi.rl.schedule import Stage, get_schedule, overrides_at  # noqa: PLC0415
     from woi.rl.trainer import Trainer  # noqa: PLC0415 — keeps `woi --help` fast
 
     run_dir = Path(args.run_dir or f"runs/{args.preset}_{args.method}_s{args.seed}")
@@ -114,6 +114,9 @@ def _train(args: argparse.Namespace) -> int:
     checkpoint = _load_latest(args, latest) if args.resume else None
     reseed = args.reseed is not None   # only the first stage of this call branches; later ones continue
     start = checkpoint["iteration"] if checkpoint is not None else 0
+    if args.schedule and start < (schedule := get_schedule(args.schedule)).starts_at:
+        raise SystemExit(f"schedule {args.schedule} continues a trained run at iteration {schedule.starts_at} "
+                         f"({schedule.start_from}); this run is at {start}")
     if stages is None:
         stages = (Stage(start + (DEFAULT_ITERATIONS if args.iterations is None else args.iterations)),)
     iteration = start
@@ -240,8 +243,11 @@ def register(sub) -> None:
                         "with --set env.nthread=1 for its physics too)")
     p.add_argument("--schedule", default=None,
                    help="replay a schedule of overrides by iteration (woi.rl.schedule), e.g. shipped_woi_cpu: "
-                        "the shipped WoI policy's, for budget- and recipe-matched baselines and ablations; "
+                        "the shipped ablations' (and the WoI policy's until session 21), for budget- and "
+                        "recipe-matched baselines and ablations; "
                         "shipped_dwl_cpu: the DWL-style baseline's (with --method dwl); "
+                        "woi_from_wo_vlm_cpu: the shipped WoI policy's, continuing the shipped w/o VLM one "
+                        "after woi widen --add-mu-pred; "
                         "--set applies on top of every stage of the call")
     p.add_argument("--backend", choices=BACKENDS, default="mujoco_cpu",
                    help="physics: native MuJoCo on CPU threads, or MuJoCo Warp (on the GPU when there is one)")

@@ -23,8 +23,10 @@ class Stage:
     note: str = ""
 
 
-# The lineage of src/woi/checkpoints/cpu_woi.pt (TRAINING.md, sessions 1, 2, 7, 9 and 11), iteration for
-# iteration: 5700 iterations × 256 envs × 24 steps = 35.0M env steps (33.5M at the end of stage 8).
+# The recipe of every shipped ablation (cpu_wo_vlm.pt, ...) and of the WoI policy shipped until session 21
+# (TRAINING.md, sessions 1, 2, 7, 9 and 11), iteration for iteration: 5700 iterations × 256 envs × 24 steps
+# = 35.0M env steps (33.5M at the end of stage 8). Today's cpu_woi.pt continues the w/o VLM run of it
+# (WOI_FROM_WO_VLM_CPU below).
 # Its PPO ran 5 epochs (the cpu preset's default until item 44); `--set train.ppo.num_learning_epochs=2`
 # trains the schedule on today's default.
 SHIPPED_WOI_CPU: tuple[Stage, ...] = (
@@ -66,6 +68,9 @@ class Schedule:
 
     preset: str
     stages: tuple[Stage, ...]
+    # The iteration of the trained run it continues (0: it starts a run), with how to get that run.
+    starts_at: int = 0
+    start_from: str = ""
 
     def fits(self, preset: str) -> bool:
         """Whether `preset` may follow it: its own, or one that is a robot-model diff of it (cpu_waist
@@ -78,8 +83,26 @@ class Schedule:
             raise ValueError(f"schedule stages must end at increasing iterations >= 1, got {ends}")
 
 
+# The lineage of src/woi/checkpoints/cpu_woi.pt since session 21 (TRAINING.md item 52): the shipped w/o VLM
+# ablation (cpu_wo_vlm.pt, its 5650 on SHIPPED_WOI_CPU) continued as WoI with the μ_pred input added
+# (`woi widen --add-mu-pred`), so its stages start at 5650: the general mix again, so that μ_pred varies
+# and is learned, then the ice stage for twice its first length. 6400 iterations = 39.3M env steps.
+WOI_FROM_WO_VLM_CPU: tuple[Stage, ...] = (
+    Stage(5900, ("env.friction.mu_range=[0.1,1.0]", "env.friction.p_uniform=0.4", "env.friction.p_high_to_low=0.25",
+                 "env.friction.p_low_to_high=0.15", "env.friction.p_random_tiles=0.2",
+                 "env.domain_rand.push_max_vel=1.0", "train.eval_interval=0"),
+          "the general mix (log-uniform mu in [0.1, 1.0], transitions, 1 m/s pushes) with mu_pred"),
+    Stage(6400, ("env.friction.mu_range=[0.1,0.15]", "env.friction.p_uniform=1", "env.friction.p_high_to_low=0",
+                 "env.friction.p_low_to_high=0", "env.friction.p_random_tiles=0", "env.domain_rand.push_max_vel=0.3"),
+          "ice stage: uniform mu in [0.1, 0.15], pushes up to 0.3 m/s, 500 iterations"),
+)
+
 SCHEDULES: dict[str, Schedule] = {"shipped_woi_cpu": Schedule("cpu", SHIPPED_WOI_CPU),
-                                  "shipped_dwl_cpu": Schedule("cpu", SHIPPED_DWL_CPU)}
+                                  "shipped_dwl_cpu": Schedule("cpu", SHIPPED_DWL_CPU),
+                                  "woi_from_wo_vlm_cpu": Schedule(
+                                      "cpu", WOI_FROM_WO_VLM_CPU, starts_at=5650,
+                                      start_from="woi widen src/woi/checkpoints/cpu_wo_vlm.pt --add-mu-pred "
+                                                 "--run-dir RUN_DIR, then --resume")}
 
 
 def get_schedule(name: str) -> Schedule:

@@ -124,6 +124,7 @@ class Trainer:
         self.wall_seconds = 0.0
         self.history: list[dict] = []     # one row per iteration: the training curve
         self.best_score = -math.inf       # of the periodic walking evaluation (train.eval_interval)
+        self.lineage: list[dict] = []     # conversions this run went through (woi widen), oldest first
         self.interrupted = False          # the last learn() ended on Ctrl-C / SIGTERM
         if resume:
             self._resume(checkpoint, restore_rng=not reseed)
@@ -153,6 +154,7 @@ class Trainer:
             "rsl_cfg": self.rsl_cfg,
             "rng": {"torch": torch.get_rng_state(), "env": self.env.gen.get_state()},
             "best_score": self.best_score,
+            "lineage": self.lineage,
         }
 
     def save(self, name: str | None = None) -> Path | None:
@@ -182,6 +184,7 @@ class Trainer:
         self.history = state["history"]
         self.env.common_step_counter = state["common_step_counter"]
         self.best_score = state.get("best_score", -math.inf)
+        self.lineage = list(state.get("lineage", []))
         if restore_rng:   # else keep the streams seeded from exp.train.seed above
             torch.set_rng_state(state["rng"]["torch"])
             self.env.gen.set_state(state["rng"]["env"])

@@ -124,6 +124,12 @@ def _carry_over(old: dict, template: dict, exp, maps, params: list, aux_params: 
     return {**template, **carried, "alg": alg, "experiment": experiment_dict(exp), "best_score": -math.inf}
 
 
+def _lineage(old: dict, change: str) -> list[dict]:
+    """`old`'s conversions plus this one, which the Trainer keeps in every later checkpoint."""
+    return [*old.get("lineage", []), {"change": change, "preset": old["preset"], "method": old["method"],
+                                       "iteration": old["iteration"], "env_steps": old["env_steps"]}]
+
+
 def widen_checkpoint(old: dict, preset: str) -> dict:
     """A checkpoint of `preset` that continues `old` (a checkpoint of a preset with fewer joints)."""
     exp = experiment_from_checkpoint(old)
@@ -135,7 +141,7 @@ def widen_checkpoint(old: dict, preset: str) -> dict:
                          f"it actuates {new_joints}")
     template, params, aux_params, _ = _template(exp)
     state = _carry_over(old, template, exp, _ColumnMaps(len(old_joints), len(new_joints)), params, aux_params)
-    return {**state, "widened_from": {"preset": old["preset"], "iteration": old["iteration"]}}
+    return {**state, "lineage": _lineage(old, f"widened from preset {old['preset']!r} to {preset!r}")}
 
 
 # Methods that differ from another only by the μ_pred input (the VLM's friction reading): a run of the
@@ -186,4 +192,4 @@ def add_mu_pred(old: dict) -> dict:
     for moment in state["alg"]["optimizer_state_dict"]["state"].get(names["critic.mlp.0.weight"], {}).values():
         if torch.is_tensor(moment) and moment.dim() == 2:
             moment[:, critic_mu_pred] = 0.0
-    return {**state, "mu_pred_added_to": {"method": old["method"], "iteration": old["iteration"]}}
+    return {**state, "lineage": _lineage(old, f"μ_pred added: method {old['method']!r} -> {exp.method!r}")}
