@@ -265,6 +265,7 @@ def test_a_schedule_that_continues_a_trained_run_refuses_to_start_one(tmp_path):
     with pytest.raises(SystemExit, match="continues a trained run at iteration 5650"):
         main(["train", "--preset", "cpu", "--method", "woi", "--run-dir", str(tmp_path / "r"),
               "--schedule", "woi_from_wo_vlm_cpu"])
+    assert not (tmp_path / "r").exists()      # refused before anything is written
 
 
 def test_dwl_schedule_widens_from_leggedgyms_range_to_dwls():

@@ -91,7 +91,7 @@ def _train(args: argparse.Namespace) -> int:
     this call (give it again when resuming)."""
     import time  # noqa: PLC0415
 
-    from woi.rl.schedule import Stage, get_schedule, overrides_at  # noqa: PLC0415
+    from woi.rl.schedule import Stage, overrides_at  # noqa: PLC0415
     from woi.rl.trainer import Trainer  # noqa: PLC0415 — keeps `woi --help` fast
 
     run_dir = Path(args.run_dir or f"runs/{args.preset}_{args.method}_s{args.seed}")
@@ -107,16 +107,22 @@ def _train(args: argparse.Namespace) -> int:
     if followed is not None and followed != args.schedule:
         # A schedule run resumed without it would train past the schedule's end with its last settings.
         raise SystemExit(f"{run_dir} follows schedule {followed!r}: resume it with --schedule {followed}")
-    stages = _schedule_stages(args, run_dir) if args.schedule else None
+    schedule = _checked_schedule(args) if args.schedule else None
     deadline = time.time() + args.time_limit * 60 if args.time_limit else None
     if args.reseed is not None and not args.resume:
         raise SystemExit(f"--reseed {args.reseed}: only with --resume (a new run takes --seed)")
     checkpoint = _load_latest(args, latest) if args.resume else None
     reseed = args.reseed is not None   # only the first stage of this call branches; later ones continue
     start = checkpoint["iteration"] if checkpoint is not None else 0
-    if args.schedule and start < (schedule := get_schedule(args.schedule)).starts_at:
-        raise SystemExit(f"schedule {args.schedule} continues a trained run at iteration {schedule.starts_at} "
-                         f"({schedule.start_from}); this run is at {start}")
+    stages = None
+    if schedule is not None:
+        if start < schedule.starts_at:
+            raise SystemExit(f"schedule {args.schedule} continues a trained run at iteration {schedule.starts_at} "
+                             f"({schedule.start_from}); this run is at {start}")
+        # Recorded once every check has passed, so that a resume without the schedule is refused.
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / SCHEDULE_MARKER).write_text(json.dumps({"schedule": args.schedule}))
+        stages = schedule.stages
     if stages is None:
         stages = (Stage(start + (DEFAULT_ITERATIONS if args.iterations is None else args.iterations)),)
     iteration = start
@@ -149,9 +155,8 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _schedule_stages(args: argparse.Namespace, run_dir: Path) -> tuple:
-    """The stages of `--schedule`, checked against the command line; records the schedule in the
-    run dir so that a resume without it is refused."""
+def _checked_schedule(args: argparse.Namespace):
+    """The `--schedule`, checked against the command line."""
     from woi.rl.schedule import get_schedule  # noqa: PLC0415
 
     if args.iterations is not None:
@@ -164,9 +169,7 @@ def _schedule_stages(args: argparse.Namespace, run_dir: Path) -> tuple:
     if args.num_envs or args.steps_per_env:
         print("note: --num-envs/--steps-per-env change the env steps per iteration: the schedule's "
               "stages (iterations) no longer match its budget in env steps")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / SCHEDULE_MARKER).write_text(json.dumps({"schedule": args.schedule}))
-    return schedule.stages
+    return schedule
 
 
 def _print_done(trainer) -> None:
