@@ -4,7 +4,11 @@ measured in the same run on the same preset, with the split between collection a
     python benchmarks/train_throughput.py [--preset cpu] [--method woi] [--iterations 3]
         [--set train.ppo.num_learning_epochs=3 ...]   # the same overrides as `woi train --set`
 
-Prints JSON; `ratio` = training steps/s ÷ bare env steps/s (target ≥ 0.6 on the cpu preset).
+Prints JSON; `ratio` = training steps/s ÷ bare env steps/s (target ≥ 0.6 on the cpu preset). Beside it, the
+same figures per CPU-second of the process (all threads, MuJoCo's pool included): how busy the cores were in
+each phase, and `ratio_if_no_core_idled`, the ratio training would reach if it kept every core busy all the
+time (its CPU work spread perfectly over the cores). That bound is what no overlap or scheduling can pass:
+only less work per env step can.
 """
 
 from __future__ import annotations
@@ -19,17 +23,19 @@ import torch
 from woi.configs.presets import experiment
 from woi.rl.cli import apply_overrides
 from woi.rl.trainer import Trainer
-from woi.utils.threads import torch_threads
+from woi.utils.threads import all_cores, torch_threads
 
 
-def bare_env_rate(env, steps: int) -> float:
+def bare_env_rate(env, steps: int) -> tuple[float, float]:
+    """(env steps per wall second, per CPU-second) of the env stepped with small random actions."""
     actions = torch.zeros(env.num_envs, env.num_actions)
     with torch.inference_mode(), torch_threads(1):
         env.reset_all()
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         for _ in range(steps):
             env.step(actions + 0.05 * torch.randn_like(actions))
-        return steps * env.num_envs / (time.perf_counter() - t)
+        n = steps * env.num_envs
+        return n / (time.perf_counter() - t), n / (time.process_time() - c)
 
 
 def main() -> None:
@@ -48,11 +54,15 @@ def main() -> None:
         trainer = Trainer(exp, tmp, quiet=True)
         trainer.learn(1)                                     # warm-up iteration (allocations, first resets)
         history = trainer.learn(args.iterations)[-args.iterations:]
-        env_rate = bare_env_rate(trainer.env, exp.train.num_steps_per_env * args.iterations)
+        env_rate, env_cpu_rate = bare_env_rate(trainer.env, exp.train.num_steps_per_env * args.iterations)
+    cores = all_cores()
     collect = sum(r["collect_s"] for r in history)
     update = sum(r["update_s"] for r in history)
+    collect_cpu = sum(r["collect_cpu_s"] for r in history)
+    update_cpu = sum(r["update_cpu_s"] for r in history)
     steps = sum(exp.train.num_steps_per_env * exp.env.num_envs for _ in history)
     train_rate = steps / (collect + update)
+    train_cpu_rate = steps / (collect_cpu + update_cpu)
     print(json.dumps({
         "preset": args.preset, "method": args.method, "num_envs": exp.env.num_envs, "overrides": args.set,
         "learning_epochs": exp.train.ppo.num_learning_epochs, "mini_batches": exp.train.ppo.num_mini_batches,
@@ -64,6 +74,13 @@ def main() -> None:
         "collection_s_per_iteration": round(collect / len(history), 3),
         "update_s_per_iteration": round(update / len(history), 3),
         "update_fraction": round(update / (collect + update), 3),
+        "cores": cores,
+        "collection_core_use": round(collect_cpu / (collect * cores), 3),   # 1.0: every core busy throughout
+        "update_core_use": round(update_cpu / (update * cores), 3),
+        "bare_env_core_use": round(env_rate / (env_cpu_rate * cores), 3),
+        "cpu_time_ratio": round(train_cpu_rate / env_cpu_rate, 3),
+        # training's CPU work spread over every core with no idle time, against the bare env as measured
+        "ratio_if_no_core_idled": round(train_cpu_rate * cores / env_rate, 3),
     }, indent=2))
 
 

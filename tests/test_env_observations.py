@@ -301,3 +301,24 @@ def test_nonfinite_observation_is_zeroed_and_counted_once_per_env_step():
         assert env.nonfinite_obs_count == 1 and env.unstable_count == unstable
     finally:
         env.close()
+
+
+def test_nonfinite_history_column_is_zeroed_before_it_enters_the_window():
+    # A torque channel made non-finite for one step (a zero effort limit: ±inf / NaN for every env): the
+    # windows hold zeros for it, so later steps are finite and not counted again while it is in the window.
+    env = LocomotionEnv(EnvConfig(num_envs=3, domain_rand=DomainRandConfig(enabled=False)))
+    try:
+        env.step(torch.zeros(3, env.num_actions))
+        saved = env.effort_limit.clone()
+        env.effort_limit[0] = 0.0
+        obs, *_ = env.step(torch.zeros(3, env.num_actions))
+        env.effort_limit.copy_(saved)
+        assert env.nonfinite_obs_count == 3
+        assert torch.equal(obs["history"][:, 2, 0, -1], torch.zeros(3))    # torque channel, joint 0, newest
+        for _ in range(3):
+            obs, *_ = env.step(torch.zeros(3, env.num_actions))
+            assert all(torch.isfinite(v).all() for v in obs.values())
+            assert torch.isfinite(env.obs_history.buffer).all() and torch.isfinite(env.est_history.buffer).all()
+        assert env.nonfinite_obs_count == 3
+    finally:
+        env.close()

@@ -30,6 +30,8 @@ def test_same_seed_same_run(tmp_path):
     assert [[r[k] for k in keys] for r in a] == [[r[k] for k in keys] for r in b]
     c = Trainer(tiny(seed=1), tmp_path / "c", quiet=True).learn(2)
     assert [r["loss/value"] for r in c] != [r["loss/value"] for r in a]
+    # each phase's CPU time (all threads) is kept beside its wall time: benchmarks/train_throughput.py reads both
+    assert all(r["collect_cpu_s"] > 0 and r["update_cpu_s"] > 0 for r in a)
 
 
 def test_checkpoint_rejects_another_preset(tmp_path):

@@ -291,35 +291,36 @@ class LocomotionEnv(VecEnv):
         ctx = self.task_context(s)
         clean = s
         sensed = ob.add_sensor_noise(s, self.noise_scale, self.gen) if self.cfg.observations.noise else s
-        actor = ob.actor_obs(sensed, ctx)
-        column = ob.history_column(sensed, ctx)
-        est = ob.estimator_obs(sensed, ctx)
-        self.obs_history.push(column)
-        self.est_history.push(est)
-        if len(reset_ids):
-            self.obs_history.fill(reset_ids, column[reset_ids])
-            self.est_history.fill(reset_ids, est[reset_ids])
         mu_pred = ob.mu_pred(clean, ctx)
         privileged = ob.privileged_obs(clean, ctx)
-        critic = torch.cat([ob.actor_obs(clean, ctx), mu_pred, privileged], dim=-1)
-        obs = TensorDict({
-            "policy": actor,
-            "history": self.obs_history.buffer,
-            "mu_pred": mu_pred,
-            "estimator": self.est_history.buffer.transpose(1, 2),   # (N, L_est, D): time-major for the LSTM
-            "critic": critic,
-            "privileged": privileged,
-            "mu_contact": ob.mu_contact(clean, ctx),
-        }, batch_size=[self.num_envs])
+        # This step's values, zeroed where not finite before they enter the history windows, so the
+        # windows stay finite and only the newest step needs checking (not the whole window, every step).
         bad = torch.zeros(self.num_envs, dtype=torch.bool)
-        for key, value in obs.items():
+        step = {"policy": ob.actor_obs(sensed, ctx), "column": ob.history_column(sensed, ctx),
+                "est": ob.estimator_obs(sensed, ctx), "mu_pred": mu_pred, "privileged": privileged,
+                "critic": torch.cat([ob.actor_obs(clean, ctx), mu_pred, privileged], dim=-1),
+                "mu_contact": ob.mu_contact(clean, ctx)}
+        for key, value in step.items():
             finite = torch.isfinite(value.reshape(self.num_envs, -1)).all(dim=1)
             if not finite.all():
                 bad |= ~finite
-                obs[key] = torch.nan_to_num(value, nan=0.0, posinf=0.0, neginf=0.0)
+                step[key] = torch.nan_to_num(value, nan=0.0, posinf=0.0, neginf=0.0)
         # Counted once per env-step, apart from the physics' own instabilities (unstable_count).
         self.nonfinite_obs_count += int(bad.sum())
-        self.obs = obs
+        self.obs_history.push(step["column"])
+        self.est_history.push(step["est"])
+        if len(reset_ids):
+            self.obs_history.fill(reset_ids, step["column"][reset_ids])
+            self.est_history.fill(reset_ids, step["est"][reset_ids])
+        self.obs = TensorDict({
+            "policy": step["policy"],
+            "history": self.obs_history.buffer,
+            "mu_pred": step["mu_pred"],
+            "estimator": self.est_history.buffer.transpose(1, 2),   # (N, L_est, D): time-major for the LSTM
+            "critic": step["critic"],
+            "privileged": step["privileged"],
+            "mu_contact": step["mu_contact"],
+        }, batch_size=[self.num_envs])
 
     # ------------------------------------------------------------------ for evaluation and tools
     def set_field_sampler(self, sampler: FieldSampler | None, start_x: tuple[float, float] | None = None) -> None:

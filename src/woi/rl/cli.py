@@ -200,6 +200,7 @@ def _curves(args: argparse.Namespace) -> int:
 
 def _widen(args: argparse.Namespace) -> int:
     from woi.rl.checkpoint import load_checkpoint, save_checkpoint  # noqa: PLC0415
+    from woi.rl.schedule import SCHEDULES  # noqa: PLC0415
     from woi.rl.widen import add_mu_pred, widen_checkpoint  # noqa: PLC0415
 
     if (args.preset is None) == (not args.add_mu_pred):
@@ -215,9 +216,13 @@ def _widen(args: argparse.Namespace) -> int:
         state = widen_checkpoint(old, args.preset)
         what = f"widened to {args.preset} ({old['num_actions']} -> {state['num_actions']} actions)"
     save_checkpoint(state, latest)
+    resume = f"woi train --preset {state['preset']} --method {state['method']} --run-dir {args.run_dir} --resume"
     print(f"wrote {latest}: {old['preset']}/{old['method']} iteration {old['iteration']} {what}. Continue it with\n"
-          f"  woi train --preset {state['preset']} --method {state['method']} --run-dir {args.run_dir} --resume "
-          f"--iterations N")
+          f"  {resume} --iterations N")
+    # a schedule written to continue a run from exactly this iteration (the shipped recipe's, say)
+    for name, schedule in SCHEDULES.items():
+        if schedule.starts_at and schedule.starts_at == state["iteration"] and schedule.fits(state["preset"]):
+            print(f"  {resume} --schedule {name}    # or replay that recipe's stages")
     return 0
 
 

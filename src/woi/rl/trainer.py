@@ -250,7 +250,7 @@ class Trainer:
         previous_sigterm = signal.signal(signal.SIGTERM, _raise_interrupt) if self.is_main else None
         try:
             for it in bar:
-                t0 = time.time()
+                t0, c0 = time.time(), time.process_time()   # process_time: CPU of every thread, MuJoCo's pool too
                 with torch.inference_mode(), torch_threads(1):
                     episode_logs: dict[str, list[float]] = collections.defaultdict(list)
                     for _ in range(tc.num_steps_per_env):
@@ -268,13 +268,13 @@ class Trainer:
                         for k, v in extras.get("log", {}).items():
                             episode_logs[k].append(float(v))
                     alg.compute_returns(obs)
-                t1 = time.time()
+                t1, c1 = time.time(), time.process_time()
                 with torch_threads(update_threads):
                     losses = alg.update()
                 if self.multi_gpu:
                     with torch.inference_mode():   # the statistics are inference tensors (updated while acting)
                         sync_normalizers([alg.actor, alg.critic], self.multi_gpu["world_size"])
-                t2 = time.time()
+                t2, c2 = time.time(), time.process_time()
 
                 steps = tc.num_steps_per_env * env.num_envs
                 self.iteration = it + 1
@@ -286,6 +286,7 @@ class Trainer:
                     "mean_reward": sum(finished_rewards) / max(len(finished_rewards), 1),
                     "mean_episode_length": sum(finished_lengths) / max(len(finished_lengths), 1),
                     "steps_per_s": steps / (t2 - t0), "collect_s": t1 - t0, "update_s": t2 - t1,
+                    "collect_cpu_s": c1 - c0, "update_cpu_s": c2 - c1,
                     "learning_rate": alg.learning_rate,
                     "action_std": float(alg.get_policy().output_std.mean().detach()),
                     **{f"loss/{k}": v for k, v in losses.items()},
