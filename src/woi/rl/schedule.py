@@ -87,6 +87,8 @@ class Schedule:
 # ablation (cpu_wo_vlm.pt, its 5650 on SHIPPED_WOI_CPU) continued as WoI with the μ_pred input added
 # (`woi widen --add-mu-pred`), so its stages start at 5650: the general mix again, so that μ_pred varies
 # and is learned, then the ice stage for twice its first length. 6400 iterations = 39.3M env steps.
+# The same stages continue any other method's run of SHIPPED_WOI_CPU to that budget (`--resume` from its 5650 or
+# 5700): Table 3 at the shipped policy's budget (TRAINING.md item 54).
 WOI_FROM_WO_VLM_CPU: tuple[Stage, ...] = (
     Stage(5900, ("env.friction.mu_range=[0.1,1.0]", "env.friction.p_uniform=0.4", "env.friction.p_high_to_low=0.25",
                  "env.friction.p_low_to_high=0.15", "env.friction.p_random_tiles=0.2",
