@@ -184,6 +184,15 @@ def test_feet_clearance_costs_moving_feet_away_from_the_swing_height_only():
     torch.testing.assert_close(r, torch.tensor([0.0, 0.0, 0.12, 0.012]), atol=1e-6, rtol=0)
 
 
+def test_single_stance_time_pays_the_shorter_state_time_in_single_stance_capped():
+    contact = torch.tensor([[True, False], [True, False], [True, True], [False, False], [False, True]])
+    mode_time = torch.tensor([[0.3, 0.2], [0.9, 0.6], [0.5, 0.5], [0.2, 0.2], [0.1, 0.3]])
+    cmd = torch.tensor([[1.0, 0.0, 0.0]] * 4 + [[0.05, 0.0, 0.5]])   # the last is told to stand (turn in place)
+    r = rw.single_stance_time(state(5, foot_contact=contact), context(5, commands=cmd, foot_mode_time=mode_time))
+    # single stance: min(0.3, 0.2); capped at 0.4; double stance, flight and standing pay nothing
+    torch.testing.assert_close(r, torch.tensor([0.2, 0.4, 0.0, 0.0, 0.0]))
+
+
 def test_contact_counts_legs_whose_contact_matches_the_gait_clock():
     stance = torch.tensor([[True, False]] * 4)
     contact = torch.tensor([[True, False], [True, True], [False, False], [False, True]])
@@ -256,7 +265,7 @@ def test_scaled_term_prefers_the_good_state(name):
 
 def test_every_default_term_exists_and_has_a_sign_check():
     assert set(DEFAULT_REWARD_SCALES) <= set(rw.TERMS)
-    assert set(rw.TERMS) - set(DEFAULT_REWARD_SCALES) == {"feet_clearance"}   # opt-in, off by default
+    assert set(rw.TERMS) - set(DEFAULT_REWARD_SCALES) == {"feet_clearance", "single_stance_time"}   # opt-in
     assert set(DEFAULT_REWARD_SCALES) - {"alive", "termination"} == set(GOOD_BAD)
     assert DEFAULT_REWARD_SCALES["alive"] > 0 and DEFAULT_REWARD_SCALES["termination"] <= 0
     assert DEFAULT_REWARD_SCALES["feet_slip"] < 0
@@ -321,5 +330,31 @@ def test_fall_penalty_is_added_after_the_clip():
         _, reward, dones, _ = env.step(torch.zeros(2, env.num_actions))
         assert dones.tolist() == [False, True]
         torch.testing.assert_close(reward, torch.tensor([0.0, -50.0 * env.dt]))
+    finally:
+        env.close()
+
+
+def test_env_counts_each_foots_time_in_its_contact_state_and_resets_it():
+    from woi.envs.locomotion import LocomotionEnv
+
+    n = 3
+    cfg = EnvConfig(num_envs=n, seed=5, domain_rand=DomainRandConfig(enabled=False),
+                    observations=ObservationConfig(noise=False))
+    env = LocomotionEnv(cfg)
+    try:
+        assert torch.equal(env.foot_mode_time, torch.zeros(n, 2))
+        gen = torch.Generator().manual_seed(1)
+        changes = 0
+        for _ in range(40):
+            before_time, before_contact = env.foot_mode_time.clone(), env.last_foot_contact.clone()
+            _, _, dones, _ = env.step(0.6 * torch.randn(n, env.num_actions, generator=gen))
+            contact = env.step_state.foot_contact
+            changed = contact != before_contact
+            changes += int(changed.sum())
+            expected = torch.where(changed, torch.full_like(before_time, env.dt), before_time + env.dt)
+            expected[dones] = 0.0                       # a reset envs' feet start over on the ground
+            torch.testing.assert_close(env.foot_mode_time, expected)
+            assert env.last_foot_contact[dones].all()
+        assert changes > 0                              # the random actions lifted feet: both branches ran
     finally:
         env.close()

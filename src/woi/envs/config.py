@@ -188,6 +188,7 @@ class RewardConfig:
     tracking_sigma: float = 0.25
     base_height_target: float = 0.78
     feet_swing_height_target: float = 0.08
+    single_stance_cap_s: float = 0.4   # Isaac Lab's H1 / G1 velocity tasks (feet_air_time threshold)
     soft_dof_pos_limit: float = 0.9
     only_positive: bool = True      # unitree_rl_gym clips the total at 0
     # Friction-aware speed target (this project's; 0 = the paper's plain tracking): tracking_lin_vel

@@ -58,6 +58,9 @@ class LocomotionEnv(VecEnv):
         self.actions = torch.zeros(n, j)
         self.last_actions = torch.zeros(n, j)
         self.last_joint_vel = torch.zeros(n, j)
+        # Seconds each foot has been in its current contact state (the single_stance_time reward reads it).
+        self.foot_mode_time = torch.zeros(n, 2)
+        self.last_foot_contact = torch.ones(n, 2, dtype=torch.bool)
         self.commands = torch.zeros(n, 3)
         self.heading_target = torch.zeros(n)
         self.standing = torch.zeros(n, dtype=torch.bool)
@@ -117,6 +120,9 @@ class LocomotionEnv(VecEnv):
         self.common_step_counter += 1
 
         self._update_commands(s)
+        changed = s.foot_contact != self.last_foot_contact
+        self.foot_mode_time = torch.where(changed, self.dt, self.foot_mode_time + self.dt)
+        self.last_foot_contact = s.foot_contact
         foot_x = s.foot_pos[..., 0]
         self.mu_contact = fr.contact_mu(self.field, cfg.scene.tiles, foot_x, s.foot_contact, s.base_pos[:, 0])
         self.oracle.update(self.episode_length_buf, self.field, cfg.scene.tiles, s.base_pos, yaw_of(s.base_quat))
@@ -192,7 +198,8 @@ class LocomotionEnv(VecEnv):
             soft_joint_limits=self.soft_joint_limits, hip_joint_ids=self.hip_joint_ids, terminated=terminated,
             dt=self.dt, tracking_sigma=rc.tracking_sigma, base_height_target=rc.base_height_target,
             feet_swing_height_target=rc.feet_swing_height_target, mu_contact=self.mu_contact,
-            safe_speed_per_mu=rc.safe_speed_per_mu)
+            safe_speed_per_mu=rc.safe_speed_per_mu, foot_mode_time=self.foot_mode_time,
+            single_stance_cap_s=rc.single_stance_cap_s)
 
     def _rewards(self, s: SimState, terminated: torch.Tensor) -> torch.Tensor:
         ctx = self.reward_context(terminated)
@@ -258,6 +265,8 @@ class LocomotionEnv(VecEnv):
         self.actions[ids] = 0.0
         self.last_actions[ids] = 0.0
         self.last_joint_vel[ids] = 0.0
+        self.foot_mode_time[ids] = 0.0
+        self.last_foot_contact[ids] = True      # a reset stands the robot on both feet
         self._resample_commands(ids)
         self.oracle.reset(ids)
 

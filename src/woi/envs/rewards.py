@@ -2,8 +2,9 @@
 
 Scales (in EnvConfig.rewards.scales, per second, multiplied by the control dt) follow unitree_rl_gym's
 G1 set, plus a torque penalty (the CPU probe) and a friction-adaptive foot-slip term (mjlab's foot_slip
-on the tangential speed of feet in contact). `feet_clearance` (mjlab) is off by default (scale 0, not in
-the defaults); gait-shaping runs switch it on with `--set env.rewards.scales.feet_clearance=...`.
+on the tangential speed of feet in contact). `feet_clearance` (mjlab) and `single_stance_time` (Isaac Lab's
+biped air time) are off by default (scale 0, not in the defaults); gait-shaping runs switch them on with
+`--set env.rewards.scales.NAME=...`.
 Positive functions are rewards, the sign of the scale makes a term a penalty.
 """
 
@@ -35,6 +36,9 @@ class RewardContext:
     # Friction-aware speed target (RewardConfig.safe_speed_per_mu): μ under the feet, and the cap's slope.
     mu_contact: torch.Tensor | None = None   # (N,)
     safe_speed_per_mu: float = 0.0
+    # Seconds each foot has spent in its current contact state (stance or swing), and the cap on what counts.
+    foot_mode_time: torch.Tensor | None = None   # (N, F)
+    single_stance_cap_s: float = 0.4
 
 
 def _body_lin_vel(s: SimState) -> torch.Tensor:
@@ -125,6 +129,16 @@ def contact(s: SimState, r: RewardContext) -> torch.Tensor:
     return (s.foot_contact == r.stance).float().sum(dim=1)
 
 
+def single_stance_time(s: SimState, r: RewardContext) -> torch.Tensor:
+    """Isaac Lab's biped air-time reward (feet_air_time_positive_biped): in single stance, the shorter of the
+    two feet's times in their current state, capped; nothing on both feet, in the air or when told to stand.
+    Long alternating steps earn up to the cap; fast taps (≈ 0.1 s per state) earn a fraction of it."""
+    single = s.foot_contact.sum(dim=1) == 1
+    held = r.foot_mode_time.min(dim=1).values.clamp(max=r.single_stance_cap_s)
+    moving = r.commands[:, :2].norm(dim=1) > 0.1
+    return held * (single & moving).float()
+
+
 def torques(s: SimState, r: RewardContext) -> torch.Tensor:
     return s.joint_torque.square().sum(dim=1)
 
@@ -141,4 +155,4 @@ def termination(s: SimState, r: RewardContext) -> torch.Tensor:
 TERMS = {f.__name__: f for f in (
     tracking_lin_vel, tracking_ang_vel, lin_vel_z, ang_vel_xy, orientation, base_height, dof_acc,
     dof_vel, action_rate, dof_pos_limits, alive, hip_pos, contact_no_vel, feet_swing_height, feet_clearance,
-    contact, torques, feet_slip, termination)}
+    contact, single_stance_time, torques, feet_slip, termination)}

@@ -38,7 +38,7 @@ def apply_overrides(exp, assignments: list[str]) -> None:
                 raise SystemExit(f"--set {path}: no field {part!r}")
         last = parts[-1]
         if isinstance(obj, dict):
-            # Reward scales may switch on an opt-in term that the defaults leave out (feet_clearance).
+            # Reward scales may switch on an opt-in term the defaults leave out (feet_clearance, ...).
             known = set(obj) | (set(reward_terms.TERMS) if parts[-2:-1] == ["scales"] else set())
             if last not in known:
                 raise SystemExit(f"--set {path}: no key {last!r}; keys: {sorted(known)}")
