@@ -18,14 +18,16 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
+from woi.eval.tables import load_results
+
 
 def load_success(path: str | Path) -> dict[str, float]:
     """{scenario: E_succ %} of the one method in a `woi eval` results file."""
-    results = json.loads(Path(path).read_text())["results"]
+    results = load_results(path)
     if len(results) != 1:
         raise ValueError(f"{path}: expected one method's results, got {sorted(results)}")
     (per_scenario,) = results.values()
-    return {name: float(cell["E_succ"]) for name, cell in per_scenario.items()}
+    return {name: cell.E_succ for name, cell in per_scenario.items()}
 
 
 def summarise(draws: dict[str, list[dict[str, float]]], scenarios: list[str]) -> dict:

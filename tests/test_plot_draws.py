@@ -8,6 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from woi.eval.metrics import ScenarioResult
+from woi.eval.tables import save_results
+
 _SPEC = importlib.util.spec_from_file_location(
     "plot_draws", Path(__file__).resolve().parents[1] / "scripts" / "plot_draws.py")
 plot_draws = importlib.util.module_from_spec(_SPEC)
@@ -15,8 +18,12 @@ _SPEC.loader.exec_module(plot_draws)
 
 
 def _results(path: Path, method: str, success: dict[str, float]) -> str:
-    cells = {sc: {"E_succ": v, "E_surv": v} for sc, v in success.items()}
-    path.write_text(json.dumps({"metadata": {}, "results": {method: cells}}))
+    """A results file as `woi eval` writes it, with the given E_succ per scenario."""
+    cells = {sc: ScenarioResult(scenario=sc, n_episodes=10, E_surv=v, E_succ=v, E_stuck=0.0, E_slip=40.0,
+                                E_slip_episode_mean=40.0, E_fall=100 - v, T_trial=9.0, T_trial_std=0.3,
+                                mean_distance=8.0, slip_steps=4, contact_steps=10, n_truncated=0)
+             for sc, v in success.items()}
+    save_results(path, {method: cells})
     return str(path)
 
 
@@ -34,7 +41,7 @@ def test_draws_of_one_label_are_pooled_and_the_plot_is_written(tmp_path):
 
 def test_a_file_with_several_methods_or_a_missing_label_is_refused(tmp_path):
     both = tmp_path / "both.json"
-    both.write_text(json.dumps({"results": {"woi": {}, "dwl": {}}}))
+    both.write_text(json.dumps({"metadata": {}, "results": {"woi": {}, "dwl": {}}}))
     with pytest.raises(ValueError, match="one method"):
         plot_draws.load_success(both)
     with pytest.raises(SystemExit):
