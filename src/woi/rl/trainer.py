@@ -296,9 +296,10 @@ class Trainer:
                 for k, v in row.items():
                     if k != "iteration" and self.writer is not None:
                         self.writer.add_scalar(k if "/" in k else f"Train/{k}", v, self.iteration)
+                # A method without an estimator (w/o estimator, LeggedGym-style) shows "est=none", not a NaN loss.
                 aux = {short: f"{losses[k]:.4f}" for k, short in AUX_LOSSES.items() if k in losses}
                 bar.set_postfix(rew=f"{row['mean_reward']:.2f}", len=f"{row['mean_episode_length']:.0f}",
-                                **(aux or {"est": "nan"}), sps=f"{row['steps_per_s']:.0f}")
+                                **(aux or {"est": "none"}), sps=f"{row['steps_per_s']:.0f}")
                 if self.iteration % tc.save_interval == 0:
                     self.save()
                 if tc.eval_interval and self.iteration % tc.eval_interval == 0 and self.is_main:
