@@ -5,12 +5,15 @@ snapshot of stepping robots (sim_throughput's) stepped six ways in one run, alte
   A1  one long call, a single MjModel shared by all envs
   B   one rollout call per control step, per-env models (rollout's default chunk size)
   B1  one call per control step, the shared model
-  B2  as B with the backend's chunk size
-  D   MujocoCpuBackend.step (B2 plus the backend's Python: checks, SimState tensors)
+  B2  as B with the rollout backend's chunk size (num_envs // (4 x threads))
+  C   one call per control step of woi's native stepper (rollout's physics calls, plus a prefetch of
+      the next env's model), per-env models
+  D   MujocoCpuBackend.step on the native stepper (C plus the backend's Python: checks, SimState tensors)
+  D0  MujocoCpuBackend.step on rollout (B2 plus the same Python)
 
 A vs A1 and B vs B1 show what 256 distinct models cost (each call streams every env's ~94 kB model
 through the cache once, a long call once per chunk); B1 vs A1 what the per-call barrier and setup
-cost on their own; D vs B2 the backend's own Python.
+cost on their own; C vs B2 what the prefetch wins back; D vs C the backend's own Python.
 
   python benchmarks/sim_gap.py                 # 256 envs, all threads, cpu preset, 4 repeats
   python benchmarks/sim_gap.py --envs 64 --preset paper
@@ -35,6 +38,7 @@ import sim_throughput as st  # noqa: E402  (the snapshot and the backend run are
 
 from woi.assets import scene  # noqa: E402
 from woi.sim.mujoco_cpu import MujocoCpuBackend  # noqa: E402
+from woi.sim.native_step import NativeStepper  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,9 +54,12 @@ def main(argv: list[str] | None = None) -> int:
     cfg = scene.scene_config(args.preset)
     n = args.envs
     bench = st.BenchConfig(nthread=args.threads)
-    backend = MujocoCpuBackend(cfg, n, nthread=args.threads)
+    backend = MujocoCpuBackend(cfg, n, nthread=args.threads, stepper="native")
+    on_rollout = MujocoCpuBackend(cfg, n, nthread=args.threads, stepper="rollout")
     k = st.window_steps(cfg, bench)
     snap = st.make_snapshot(backend, bench, k, bench.seed)
+    on_rollout.models = backend.models   # the same per-env models (μ, gains) as the snapshot's
+    native = NativeStepper(backend.models, args.threads)
     pool = mujoco.rollout.Rollout(nthread=args.threads)
     dec, datas = cfg.decimation, backend.datas
     shared = [backend.models[0]] * n
@@ -71,24 +78,38 @@ def main(argv: list[str] | None = None) -> int:
             state = out_state[:, -1].copy()
         return n * k / (time.perf_counter() - start)
 
+    def per_step_native():
+        state, out_state = snap.state.copy(), np.zeros_like(snap.state)
+        out_sens, control = np.zeros((n, nsens)), np.zeros((n, dec, snap.controls.shape[2]))
+        start = time.perf_counter()
+        for j in range(k):
+            control[:] = snap.controls[:, j, None, :]
+            native.step(state, control, out_state, out_sens)
+            state, out_state = out_state, state
+        return n * k / (time.perf_counter() - start)
+
     ways = {
         "A_long_call": lambda: st.run_limit(backend, snap, pool)[0],
         "A1_long_call_shared_model": lambda: st.run_limit(backend, snap, pool, models=shared)[0],
         "B_per_step": lambda: per_step(backend.models),
         "B1_per_step_shared_model": lambda: per_step(shared),
-        "B2_per_step_backend_chunk": lambda: per_step(backend.models, backend.chunk_size),
+        "B2_per_step_backend_chunk": lambda: per_step(backend.models, on_rollout.chunk_size),
+        "C_native_per_step": per_step_native,
         "D_backend": lambda: st.run_backend(backend, snap)[0],
+        "D0_backend_on_rollout": lambda: st.run_backend(on_rollout, snap)[0],
     }
     rates: dict[str, list[float]] = {w: [] for w in ways}
     for _ in range(args.repeats):
         for w, run in ways.items():
             rates[w].append(run())
     pool.close()
+    native.close()
     backend.close()
+    on_rollout.close()
     best = {w: round(max(v)) for w, v in rates.items()}
     ref = best["A_long_call"]
     print(json.dumps({"preset": args.preset, "envs": n, "threads": args.threads, "repeats": args.repeats,
-                      "control_steps_per_window": k, "backend_chunk_size": backend.chunk_size,
+                      "control_steps_per_window": k, "rollout_backend_chunk_size": on_rollout.chunk_size,
                       "model_bytes": int(backend.base_model.nbuffer),
                       "best_control_steps_per_s": best,
                       "ratio_to_A": {w: round(b / ref, 3) for w, b in best.items()},

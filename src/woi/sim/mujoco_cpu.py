@@ -1,9 +1,11 @@
-"""Native MuJoCo on CPU threads: N envs stepped by `mujoco.rollout` with a persistent thread pool.
+"""Native MuJoCo on CPU threads: N envs, one MjModel each, stepped in C on a persistent thread pool.
 
-Why rollout: it steps every env's substeps in C++ on all threads with no Python in between; a Python
-thread pool around the GIL-free `mj_step` reached about half its rate (facts/cpu-training-probe.md,
-re-measured by benchmarks/sim_throughput.py). rollout accepts one MjModel per env, which is how each
-env gets its own tile friction, masses and motor gains.
+Each env has its own MjModel: that is how it gets its own tile friction, masses and motor gains. The
+substeps run in C on all threads with no Python in between (a Python thread pool around the GIL-free
+`mj_step` reached about half that rate: facts/cpu-training-probe.md, benchmarks/sim_throughput.py).
+Two steppers do that: `mujoco.rollout`, and woi's own `native_step` (rollout's calls plus a prefetch of
+the next env's model, ~15 % faster one control step per call); the states they return are bit-identical.
+`stepper="auto"` takes the native one where it builds, else rollout (the `WOI_STEPPER` variable sets it).
 
 The physics state of every env lives in one numpy array in mjSTATE_FULLPHYSICS layout
 (time, qpos, qvel, ...). Quantities the policy reads are derived so that they belong to the state
@@ -15,6 +17,7 @@ the last substep, i.e. one substep (≤ 10 ms) before the returned state.
 from __future__ import annotations
 
 import copy
+import logging
 import os
 
 import mujoco
@@ -26,13 +29,32 @@ from woi.assets import scene
 from woi.assets.scene import SceneConfig
 from woi.sim.base import MAX_JOINT_SPEED, MU_RANGE, Backend, SimState
 from woi.sim.layout import ModelLayout
+from woi.sim.native_step import NativeStepper, NativeUnavailable
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+STEPPERS = ("auto", "native", "rollout")
+log = logging.getLogger(__name__)
+
+
+def _make_native(models, nthread: int, chunk_size: int | None, stepper: str) -> NativeStepper | None:
+    """The native stepper, or None for rollout; `auto` falls back to rollout (with a warning) where it cannot build."""
+    if stepper not in STEPPERS:
+        raise ValueError(f"unknown stepper {stepper!r}; choose one of {STEPPERS}")
+    if stepper == "rollout":
+        return None
+    try:
+        return NativeStepper(models, nthread, chunk_size or 1)
+    except NativeUnavailable as e:
+        if stepper == "native":
+            raise
+        log.warning("woi: stepping with mujoco.rollout, the native stepper is unavailable: %s", e)
+        return None
 
 
 class MujocoCpuBackend(Backend):
     def __init__(self, cfg: SceneConfig, num_envs: int, nthread: int | None = None,
-                 device: str | torch.device = "cpu", chunk_size: int | None = None) -> None:
+                 device: str | torch.device = "cpu", chunk_size: int | None = None,
+                 stepper: str | None = None) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.cfg = cfg
@@ -43,8 +65,13 @@ class MujocoCpuBackend(Backend):
         self.models = [copy.copy(m) for _ in range(num_envs)]
         self.nthread = nthread or os.cpu_count() or 1
         self.datas = [mujoco.MjData(m) for _ in range(self.nthread)]
-        self._pool = mujoco.rollout.Rollout(nthread=self.nthread)
-        self.chunk_size = chunk_size or max(1, num_envs // (self.nthread * 4))
+        self._native = _make_native(self.models, self.nthread, chunk_size,
+                                    stepper or os.environ.get("WOI_STEPPER") or "auto")
+        self.stepper = "native" if self._native else "rollout"
+        self._pool = None if self._native else mujoco.rollout.Rollout(nthread=self.nthread)
+        # Envs handed to a thread at a time: the native pool hands them out one by one (its prefetch covers
+        # the next), rollout's chunks are larger because each costs a task of its pool.
+        self.chunk_size = chunk_size or (1 if self._native else max(1, num_envs // (self.nthread * 4)))
 
         self.num_joints = m.nu
         layout = self.layout = ModelLayout.of(m, cfg)
@@ -68,12 +95,15 @@ class MujocoCpuBackend(Backend):
         # Buffers reused every step (rollout with skip_checks wants exact float64 shapes).
         nstep = cfg.decimation
         self._control = np.zeros((num_envs, nstep, m.nu))
-        self._out_state = np.zeros((num_envs, nstep, self.nstate))
-        self._out_sens = np.zeros((num_envs, nstep, m.nsensordata))
+        # rollout writes every substep; the native stepper only the last
+        self._out_state = np.zeros((num_envs, 1 if self._native else nstep, self.nstate))
+        self._out_sens = np.zeros((num_envs, 1 if self._native else nstep, m.nsensordata))
         self._state = np.zeros((num_envs, self.nstate))
         self._sens = np.zeros((num_envs, m.nsensordata))
         self._targets = np.tile(cfg.default_joint_pos(), (num_envs, 1))
         self._unstable = np.zeros(num_envs, dtype=bool)
+        if self._native:
+            self._native.check_buffers(self._state, self._control, self._out_state[:, 0], self._out_sens[:, 0])
 
         data = self.datas[0]
         mujoco.mj_resetData(m, data)
@@ -179,9 +209,12 @@ class MujocoCpuBackend(Backend):
         self._targets[:] = t
         self._control[:] = t[:, None, :]
         time_before = self._state[:, 0].copy()
-        self._pool.rollout(self.models, self.datas, self._state, self._control, skip_checks=True,
-                           nstep=self.cfg.decimation, state=self._out_state, sensordata=self._out_sens,
-                           chunk_size=self.chunk_size)
+        if self._native:
+            self._native.step(self._state, self._control, self._out_state[:, 0], self._out_sens[:, 0])
+        else:
+            self._pool.rollout(self.models, self.datas, self._state, self._control, skip_checks=True,
+                               nstep=self.cfg.decimation, state=self._out_state, sensordata=self._out_sens,
+                               chunk_size=self.chunk_size)
         new_state = self._out_state[:, -1]
         new_sens = self._out_sens[:, -1]
         expected_time = time_before + self.cfg.decimation * self.cfg.timestep
@@ -231,10 +264,10 @@ class MujocoCpuBackend(Backend):
         )
 
     def close(self) -> None:
-        self._pool.close()
+        (self._native or self._pool).close()
 
     def __del__(self) -> None:
         try:
-            self._pool.close()
+            self.close()
         except Exception:
             pass

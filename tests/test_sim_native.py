@@ -1,0 +1,131 @@
+"""The native batch stepper: the same states as mujoco.rollout, bit for bit, and a clear fallback."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+import torch
+
+from woi.assets import scene
+from woi.sim import native_step, stepping
+from woi.sim.mujoco_cpu import MujocoCpuBackend
+
+try:
+    native_step.load_library()
+    NATIVE_REASON = ""
+except native_step.NativeUnavailable as e:   # no compiler here: the backend runs on rollout, say why
+    NATIVE_REASON = str(e)
+needs_native = pytest.mark.skipif(bool(NATIVE_REASON), reason=f"native stepper unavailable: {NATIVE_REASON}")
+
+
+def _randomised_pair(preset: str, n: int, nthread: int, seed: int = 0):
+    """The same n envs (per-env tile μ, gains and trunk mass) on the native stepper and on rollout."""
+    cfg = scene.scene_config(preset)
+    rng = np.random.default_rng(seed)
+    mu = torch.as_tensor(rng.uniform(0.1, 1.0, (n, len(cfg.tiles.boundaries()) - 1)))
+    kp = torch.as_tensor(rng.uniform(0.8, 1.2, (n, 1)))
+    mass = torch.as_tensor(rng.uniform(-1.0, 3.0, n))
+    x = torch.as_tensor(rng.uniform(-1.0, 1.0, n))
+    pair = []
+    for kind in ("native", "rollout"):
+        b = MujocoCpuBackend(cfg, n, nthread=nthread, stepper=kind)
+        assert b.stepper == kind
+        b.set_friction(torch.arange(n), mu)
+        b.set_gains(torch.arange(n), kp, kp)
+        b.set_body_mass(torch.arange(n), "pelvis", mass)
+        stepping.reset_to_default(b, torch.arange(n), x)
+        pair.append(b)
+    return pair
+
+
+@needs_native
+@pytest.mark.parametrize("preset,nthread", [("cpu", 2), ("cpu", 3), ("paper", 1)])
+def test_native_steps_are_bit_identical_to_rollout(preset, nthread):
+    n = 6
+    native, rollout = _randomised_pair(preset, n, nthread)
+    pattern = stepping.SteppingPattern(native.cfg, n)
+    # env 1 explodes (MuJoCo warns and resets it inside the step), env 4 gets NaN targets from step 5 on,
+    # env 2 is pushed at step 10 and everything that falls is reset: both steppers must agree throughout
+    for b in (native, rollout):
+        b.reset(torch.tensor([1]), torch.tensor([[0.0, 0.0, b.cfg.base_height]]), torch.tensor([[1.0, 0, 0, 0]]),
+                torch.as_tensor(b.cfg.default_joint_pos())[None], joint_vel=torch.full((1, b.num_joints), 1e4))
+    flagged = 0
+    for k in range(40):
+        states = []
+        for b in (native, rollout):
+            targets = torch.as_tensor(pattern.targets(b.state().time))
+            if k >= 5:
+                targets[4] = float("nan")
+            if k == 10:
+                b.push(torch.tensor([2]), torch.tensor([[0.5, -0.3, 0.0]]))
+            s = b.step(targets)
+            # the raw outputs too, not only what the backend keeps (it keeps an unstable env's last good state)
+            raw = np.concatenate([b._out_state[:, -1], b._out_sens[:, -1]], axis=1)
+            states.append((np.concatenate([b._state, b._sens, raw], axis=1), s.unstable.clone()))
+            stepping.reset_to_default(b, torch.nonzero(stepping.fallen(s, pattern.cfg) & ~s.unstable).reshape(-1))
+        (sa, ua), (sb, ub) = states
+        assert np.array_equal(sa, sb, equal_nan=True), f"states part at control step {k}"
+        assert torch.equal(ua, ub)
+        flagged += int(ua.sum())
+    assert flagged > 0   # the bad envs were really flagged, on both
+    native.close()
+    rollout.close()
+
+
+@needs_native
+def test_more_threads_than_envs_and_odd_chunks_give_the_same_states():
+    cfg = scene.CPU_SCENE
+    results = []
+    for nthread, chunk in [(1, 1), (4, 1), (2, 3)]:
+        b = MujocoCpuBackend(cfg, 3, nthread=nthread, chunk_size=chunk, stepper="native")
+        b.set_friction(torch.arange(3), torch.tensor([[0.1], [0.5], [1.0]]).expand(3, b.num_tiles))
+        stepping.reset_to_default(b, torch.arange(3))
+        for _ in range(15):
+            b.step(torch.as_tensor(cfg.default_joint_pos()).expand(3, -1))
+        results.append(b._state.copy())
+        b.close()
+    assert all(np.array_equal(results[0], r) for r in results[1:])
+    assert not np.array_equal(results[0][0], results[0][2])   # the envs' μ made a difference
+
+
+@needs_native
+def test_buffers_of_the_wrong_kind_are_refused_by_name():
+    b = MujocoCpuBackend(scene.CPU_SCENE, 2, stepper="native")
+    s = b._native
+    ok = (b._state, b._control, b._out_state[:, 0], b._out_sens[:, 0])
+    s.check_buffers(*ok)
+    with pytest.raises(ValueError, match="state_out must be C-contiguous float64"):
+        s.check_buffers(ok[0], ok[1], ok[2].astype(np.float32), ok[3])
+    with pytest.raises(ValueError, match=r"sens_out .* shape \(2, "):
+        s.check_buffers(ok[0], ok[1], ok[2], ok[3][:1])
+    with pytest.raises(ValueError, match="chunk_size must be >= 1"):
+        native_step.NativeStepper(b.models, 2, chunk_size=0)
+    b.close()
+
+
+def test_unknown_stepper_is_named():
+    with pytest.raises(ValueError, match="unknown stepper 'fast'"):
+        MujocoCpuBackend(scene.CPU_SCENE, 1, stepper="fast")
+
+
+def test_without_a_compiler_auto_falls_back_to_rollout_and_native_says_why(tmp_path, monkeypatch, caplog):
+    monkeypatch.setenv("WOI_CACHE_DIR", str(tmp_path))       # nothing built there yet
+    monkeypatch.setenv("CC", "/bin/false")                    # a compiler that always fails
+    native_step.load_library.cache_clear()
+    try:
+        with pytest.raises(native_step.NativeUnavailable, match="compiling batch_step.c failed"):
+            MujocoCpuBackend(scene.CPU_SCENE, 1, stepper="native")
+        with caplog.at_level(logging.WARNING, logger="woi.sim.mujoco_cpu"):
+            b = MujocoCpuBackend(scene.CPU_SCENE, 1, stepper="auto")
+        assert b.stepper == "rollout"
+        assert "native stepper is unavailable" in caplog.text
+        stepping.reset_to_default(b, torch.arange(1))
+        assert not b.step(torch.as_tensor(scene.CPU_SCENE.default_joint_pos())[None]).unstable.any()
+        b.close()
+        monkeypatch.setenv("WOI_STEPPER", "rollout")          # the variable picks the stepper without a try
+        assert MujocoCpuBackend(scene.CPU_SCENE, 1).stepper == "rollout"
+        assert not list(tmp_path.rglob("*.so"))               # the failed build left nothing behind
+    finally:
+        native_step.load_library.cache_clear()
