@@ -95,11 +95,15 @@ def test_buffers_of_the_wrong_kind_are_refused_by_name():
     b = MujocoCpuBackend(scene.CPU_SCENE, 2, stepper="native")
     s = b._native
     ok = (b._state, b._control, b._out_state[:, 0], b._out_sens[:, 0])
-    s.check_buffers(*ok)
-    with pytest.raises(ValueError, match="state_out must be C-contiguous float64"):
-        s.check_buffers(ok[0], ok[1], ok[2].astype(np.float32), ok[3])
-    with pytest.raises(ValueError, match=r"sens_out .* shape \(2, "):
-        s.check_buffers(ok[0], ok[1], ok[2], ok[3][:1])
+    s.step(*ok)
+    with pytest.raises(ValueError, match=r"state_out must be a C-contiguous float64 array of shape \(2, "):
+        s.step(ok[0], ok[1], ok[2].astype(np.float32), ok[3])
+    with pytest.raises(ValueError, match=r"sens_out must be .* got float64 \(1, "):
+        s.step(ok[0], ok[1], ok[2], ok[3][:1])
+    with pytest.raises(ValueError, match=r"ctrl must be .* shape \(2, 'nstep', 12\)"):
+        s.step(ok[0], ok[1][:, :, :3], ok[2], ok[3])
+    with pytest.raises(ValueError, match="state0 must be"):
+        s.step(ok[0][:, ::2], ok[1], ok[2], ok[3])
     with pytest.raises(ValueError, match="chunk_size must be >= 1"):
         native_step.NativeStepper(b.models, 2, chunk_size=0)
     b.close()
@@ -113,7 +117,7 @@ def test_unknown_stepper_is_named():
 def test_without_a_compiler_auto_falls_back_to_rollout_and_native_says_why(tmp_path, monkeypatch, caplog):
     monkeypatch.setenv("WOI_CACHE_DIR", str(tmp_path))       # nothing built there yet
     monkeypatch.setenv("CC", "/bin/false")                    # a compiler that always fails
-    native_step.load_library.cache_clear()
+    native_step._load_or_reason.cache_clear()
     try:
         with pytest.raises(native_step.NativeUnavailable, match="compiling batch_step.c failed"):
             MujocoCpuBackend(scene.CPU_SCENE, 1, stepper="native")
@@ -127,5 +131,12 @@ def test_without_a_compiler_auto_falls_back_to_rollout_and_native_says_why(tmp_p
         monkeypatch.setenv("WOI_STEPPER", "rollout")          # the variable picks the stepper without a try
         assert MujocoCpuBackend(scene.CPU_SCENE, 1).stepper == "rollout"
         assert not list(tmp_path.rglob("*.so"))               # the failed build left nothing behind
+        blocked = tmp_path / "a_file"
+        blocked.write_text("")
+        monkeypatch.setenv("WOI_CACHE_DIR", str(blocked))     # a cache that cannot be created: a reason, not a crash
+        monkeypatch.delenv("CC")
+        native_step._load_or_reason.cache_clear()
+        with pytest.raises(native_step.NativeUnavailable, match="Error"):
+            native_step.load_library()
     finally:
-        native_step.load_library.cache_clear()
+        native_step._load_or_reason.cache_clear()

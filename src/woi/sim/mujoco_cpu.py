@@ -102,8 +102,6 @@ class MujocoCpuBackend(Backend):
         self._sens = np.zeros((num_envs, m.nsensordata))
         self._targets = np.tile(cfg.default_joint_pos(), (num_envs, 1))
         self._unstable = np.zeros(num_envs, dtype=bool)
-        if self._native:
-            self._native.check_buffers(self._state, self._control, self._out_state[:, 0], self._out_sens[:, 0])
 
         data = self.datas[0]
         mujoco.mj_resetData(m, data)

@@ -46,8 +46,26 @@ def _mujoco_library() -> Path:
 
 
 @functools.lru_cache(maxsize=1)
+def _load_or_reason() -> ctypes.CDLL | NativeUnavailable:
+    # A failure is remembered too: each backend built in this process does not try to compile again.
+    try:
+        return _build_and_load()
+    except NativeUnavailable as e:
+        return e
+    except OSError as e:   # an unwritable cache, a library that does not load
+        return NativeUnavailable(f"{type(e).__name__}: {e}")
+
+
 def load_library() -> ctypes.CDLL:
-    """Build (once per mujoco version and source) and load the stepper library."""
+    """The stepper library, built on first use (once per mujoco version and source); `NativeUnavailable`
+    says why where it cannot be."""
+    lib = _load_or_reason()
+    if isinstance(lib, NativeUnavailable):
+        raise lib
+    return lib
+
+
+def _build_and_load() -> ctypes.CDLL:
     if platform.system() not in ("Linux", "Darwin"):
         raise NativeUnavailable(f"the native stepper is built for Linux and macOS, not {platform.system()}")
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
@@ -84,7 +102,7 @@ class NativeStepper:
 
     `step` reads each env's FULLPHYSICS state from `state0` (N, nstate) and its controls from `ctrl`
     (N, nstep, nu), and writes the state and sensordata after the last substep to `state_out` and
-    `sens_out`: float64, C-contiguous, owned by the caller (checked once here, not per call)."""
+    `sens_out` (N, nsensordata): C-contiguous float64 arrays owned by the caller."""
 
     def __init__(self, models: list[mujoco.MjModel], nthread: int, chunk_size: int = 1) -> None:
         if chunk_size < 1:
@@ -93,28 +111,31 @@ class NativeStepper:
         self.models = models            # kept alive: the pointer array below refers to them
         self.nthread = max(1, nthread)
         self.chunk_size = chunk_size
-        self.datas = [mujoco.MjData(models[0]) for _ in range(self.nthread)]
-        self._model_ptrs = (ctypes.c_void_p * len(models))(*[m._address for m in models])
+        m, n = models[0], len(models)
+        self._shapes = {"state0": (n, mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)),
+                        "ctrl": (n, None, m.nu), "sens_out": (n, m.nsensordata)}
+        self._shapes["state_out"] = self._shapes["state0"]
+        self.datas = [mujoco.MjData(m) for _ in range(self.nthread)]
+        self._model_ptrs = (ctypes.c_void_p * n)(*[x._address for x in models])
         self._data_ptrs = (ctypes.c_void_p * self.nthread)(*[d._address for d in self.datas])
         self._pool = self._lib.woi_pool_create(self.nthread)
         if not self._pool:
             raise NativeUnavailable("woi_pool_create failed (out of memory)")
 
-    @staticmethod
-    def _check(name: str, a: np.ndarray, shape: tuple[int, ...]) -> None:
-        if a.dtype != np.float64 or not a.flags.c_contiguous or a.shape != shape:
-            raise ValueError(f"{name} must be C-contiguous float64 of shape {shape}, "
-                             f"got {a.dtype} {a.shape} (contiguous={a.flags.c_contiguous})")
-
-    def check_buffers(self, state0, ctrl, state_out, sens_out) -> None:
-        m, n = self.models[0], len(self.models)
-        nstate = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-        self._check("state0", state0, (n, nstate))
-        self._check("ctrl", ctrl, (n, ctrl.shape[1] if ctrl.ndim == 3 else -1, m.nu))
-        self._check("state_out", state_out, (n, nstate))
-        self._check("sens_out", sens_out, (n, m.nsensordata))
+    def check_buffers(self, **arrays: np.ndarray) -> None:
+        # The C loop trusts these: a wrong one would be read or written out of bounds.
+        for name, a in arrays.items():
+            shape = self._shapes[name]
+            if (not isinstance(a, np.ndarray) or a.dtype != np.float64 or not a.flags.c_contiguous
+                    or a.ndim != len(shape) or any(want not in (None, got) for want, got in zip(shape, a.shape))):
+                raise ValueError(f"{name} must be a C-contiguous float64 array of shape "
+                                 f"{tuple('nstep' if x is None else x for x in shape)}, got "
+                                 f"{getattr(a, 'dtype', type(a).__name__)} {getattr(a, 'shape', '')}")
 
     def step(self, state0: np.ndarray, ctrl: np.ndarray, state_out: np.ndarray, sens_out: np.ndarray) -> None:
+        self.check_buffers(state0=state0, ctrl=ctrl, state_out=state_out, sens_out=sens_out)
+        if ctrl.shape[1] < 1:
+            raise ValueError("ctrl must hold at least one substep")
         # ctypes releases the GIL for the call: other Python threads run while the physics steps.
         self._lib.woi_pool_step(self._pool, self._model_ptrs, self._data_ptrs, len(self.models), ctrl.shape[1],
                                 state0.ctypes.data, ctrl.ctypes.data, state_out.ctypes.data, sens_out.ctypes.data,
