@@ -91,6 +91,7 @@ def run(cfg: SimRunConfig, progress: bool = True) -> dict:
             stepping.reset_to_default(backend, ids, start_x[ids])
             state = backend.state()
     wall = time.perf_counter() - start
+    stepper = getattr(backend, "stepper", "-")
     backend.close()
 
     per_mu = []
@@ -109,7 +110,7 @@ def run(cfg: SimRunConfig, progress: bool = True) -> dict:
     return {
         "preset": cfg.preset, "envs": n, "sim_seconds": round(steps * scene_cfg.control_dt, 3),
         "control_dt": scene_cfg.control_dt, "control_steps": steps, "wall_s": round(wall, 2),
-        "control_steps_per_s": round(n * steps / wall),
+        "control_steps_per_s": round(n * steps / wall), "stepper": stepper,
         "base_height_min": round(float(heights.min()), 3), "base_height_mean": round(float(heights.mean()), 3),
         "falls": int(falls.sum()), "fall_height": cfg.stepping.fall_height, "unstable_steps": unstable,
         "contact_share_left": round(float(contact[:, 0].mean() / steps), 3),
@@ -124,7 +125,8 @@ def format_summary(s: dict) -> str:
         f"  envs               {s['envs']}",
         f"  simulated          {s['sim_seconds']} s per env "
         f"({s['control_steps']} control steps of {s['control_dt']} s)",
-        f"  speed              {s['control_steps_per_s']:,} control steps/s ({s['wall_s']} s wall)",
+        f"  speed              {s['control_steps_per_s']:,} control steps/s ({s['wall_s']} s wall, "
+        f"{s['stepper']} stepper)",
         f"  base height        min {s['base_height_min']} m, mean {s['base_height_mean']} m",
         f"  falls              {s['falls']} (pelvis < {s['fall_height']} m; PD alone cannot balance, "
         f"a policy must), unstable steps {s['unstable_steps']}",
