@@ -132,7 +132,8 @@ class Trainer:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             self.ckpt_dir.mkdir(exist_ok=True)
             meta = {"experiment": experiment_dict(exp), "git": git_revision(), "obs_shapes": self.obs_shapes,
-                    "backend": backend, "stepper": getattr(self.env.sim, "stepper", None), "world_size": self.multi_gpu["world_size"] if self.multi_gpu else 1}
+                    "backend": backend, "stepper": getattr(self.env.sim, "stepper", None),
+                    "world_size": self.multi_gpu["world_size"] if self.multi_gpu else 1}
             (self.run_dir / "config.json").write_text(json.dumps(meta, indent=2, default=str))
         self.writer = None
 

@@ -4,7 +4,7 @@ Each env has its own MjModel: that is how it gets its own tile friction, masses 
 substeps run in C on all threads with no Python in between (a Python thread pool around the GIL-free
 `mj_step` reached about half that rate: facts/cpu-training-probe.md, benchmarks/sim_throughput.py).
 Two steppers do that: `mujoco.rollout`, and woi's own `native_step` (rollout's calls plus a prefetch of
-the next env's model, ~15 % faster one control step per call); the states they return are bit-identical.
+the next env's model: the backend 19-26 % faster, benchmarks/README.md); the states they return are bit-identical.
 `stepper="auto"` takes the native one where it builds, else rollout (the `WOI_STEPPER` variable sets it).
 
 The physics state of every env lives in one numpy array in mjSTATE_FULLPHYSICS layout

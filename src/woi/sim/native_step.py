@@ -108,7 +108,7 @@ class NativeStepper:
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
         self._lib = load_library()
-        self.models = models            # kept alive: the pointer array below refers to them
+        self.models = tuple(models)     # kept alive (and fixed): the pointer array below refers to them
         self.nthread = max(1, nthread)
         self.chunk_size = chunk_size
         m, n = models[0], len(models)
