@@ -5,7 +5,8 @@ For each preset and env count:
   (a) limit    — the same per-env models and states stepped by `mujoco.rollout` in one long call of
                  K control steps (decimation × K substeps) on all threads, no Python in between;
   (b) backend  — `MujocoCpuBackend.step` called once per control step, as training does, returning
-                 its SimState tensors;
+                 its SimState tensors (on its default stepper, woi's native one where it builds; the JSON
+                 names it; `WOI_STEPPER=rollout` measures the backend on mujoco.rollout);
   (c) ratio    — (b) / (a), target ≥ 0.85 at 256 envs: best of (b) over best of (a), and the median
                  of the ratios of back-to-back (a, b) pairs (robust to load from other processes).
 Plus (d) a Python ThreadPoolExecutor around the GIL-free `mujoco.mj_step` at 256 envs (the
@@ -19,6 +20,7 @@ the share of robots still up at the end of the window, so the realism of the sta
 
   python benchmarks/sim_throughput.py            # full: 64/256/1024 envs, both presets (~3–5 min on 2 cores)
   python benchmarks/sim_throughput.py --quick    # < 1 min
+  WOI_STEPPER=rollout python benchmarks/sim_throughput.py --presets cpu --envs 256   # the backend on rollout
 """
 
 from __future__ import annotations
@@ -191,7 +193,8 @@ def measure(cfg: scene.SceneConfig, n: int, bench: BenchConfig, chunk_size: int 
     pool.close()
     up = float((final_a[:, 1 + 2] > stepping.SteppingConfig().fall_height).mean())   # qpos z of the base
     result = {
-        "envs": n, "control_steps_per_window": k, "decimation": cfg.decimation, "chunk_size": backend.chunk_size,
+        "envs": n, "control_steps_per_window": k, "decimation": cfg.decimation, "stepper": backend.stepper,
+        "chunk_size": backend.chunk_size,
         "contacts_per_env": round(contacts_per_env(backend, snap), 1),
         "share_up_at_window_end": round(up, 3),
         "limit_steps_per_s": round(max(limits)), "limit_median": round(statistics.median(limits)),
