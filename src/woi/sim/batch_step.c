@@ -152,6 +152,7 @@ void woi_pool_step(void* handle, const mjModel* const* models, mjData* const* da
                    const mjtNum* state0, const mjtNum* ctrl, mjtNum* state_out, mjtNum* sens_out, int chunk) {
   Pool* pool = handle;
   Job* job = &pool->job;
+  if (nenv < 1 || nstep < 1) return;
   job->models = models;
   job->datas = datas;
   job->nenv = nenv;
