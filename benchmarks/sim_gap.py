@@ -8,12 +8,14 @@ snapshot of stepping robots (sim_throughput's) stepped six ways in one run, alte
   B2  as B with the rollout backend's chunk size (num_envs // (4 x threads))
   C   one call per control step of woi's native stepper (rollout's physics calls, plus a prefetch of
       the next env's model), per-env models
-  D   MujocoCpuBackend.step on the native stepper (C plus the backend's Python: checks, SimState tensors)
+  C1  as C, each thread stepping one model of its own with the env's per-env arrays copied in (the default)
+  D   MujocoCpuBackend.step on the native stepper (C1 plus the backend's Python: checks, SimState tensors)
   D0  MujocoCpuBackend.step on rollout (B2 plus the same Python)
 
 A vs A1 and B vs B1 show what 256 distinct models cost (each call streams every env's ~94 kB model
 through the cache once, a long call once per chunk); B1 vs A1 what the per-call barrier and setup
-cost on their own; C vs B2 what the prefetch wins back; D vs C the backend's own Python.
+cost on their own; C vs B2 what the prefetch wins back; C1 vs C what the hot per-thread models win;
+D vs C1 the backend's own Python.
 
   python benchmarks/sim_gap.py                 # 256 envs, all threads, cpu preset, 4 repeats
   python benchmarks/sim_gap.py --envs 64 --preset paper
@@ -37,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import sim_throughput as st  # noqa: E402  (the snapshot and the backend run are shared)
 
 from woi.assets import scene  # noqa: E402
-from woi.sim.mujoco_cpu import MujocoCpuBackend  # noqa: E402
+from woi.sim.mujoco_cpu import PER_ENV_FIELDS, MujocoCpuBackend  # noqa: E402
 from woi.sim.native_step import NativeStepper  # noqa: E402
 
 
@@ -60,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     snap = st.make_snapshot(backend, bench, k, bench.seed)
     on_rollout.models = backend.models   # the same per-env models (μ, gains) as the snapshot's
     native = NativeStepper(backend.models, args.threads)
+    native_hot = NativeStepper(backend.models, args.threads, per_env_fields=PER_ENV_FIELDS)
     pool = mujoco.rollout.Rollout(nthread=args.threads)
     dec, datas = cfg.decimation, backend.datas
     shared = [backend.models[0]] * n
@@ -78,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
             state = out_state[:, -1].copy()
         return n * k / (time.perf_counter() - start)
 
-    def per_step_native():
+    def per_step_native(native):
         state, out_state = snap.state.copy(), np.zeros_like(snap.state)
         out_sens, control = np.zeros((n, nsens)), np.zeros((n, dec, snap.controls.shape[2]))
         start = time.perf_counter()
@@ -94,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
         "B_per_step": lambda: per_step(backend.models),
         "B1_per_step_shared_model": lambda: per_step(shared),
         "B2_per_step_backend_chunk": lambda: per_step(backend.models, on_rollout.chunk_size),
-        "C_native_per_step": per_step_native,
+        "C_native_per_step": lambda: per_step_native(native),
+        "C1_native_hot_models": lambda: per_step_native(native_hot),
         "D_backend": lambda: st.run_backend(backend, snap)[0],
         "D0_backend_on_rollout": lambda: st.run_backend(on_rollout, snap)[0],
     }
@@ -104,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
             rates[w].append(run())
     pool.close()
     native.close()
+    native_hot.close()
     backend.close()
     on_rollout.close()
     best = {w: round(max(v)) for w, v in rates.items()}

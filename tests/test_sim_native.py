@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import numpy as np
@@ -61,14 +62,13 @@ def test_native_steps_are_bit_identical_to_rollout(preset, nthread):
             if k == 10:
                 b.push(torch.tensor([2]), torch.tensor([[0.5, -0.3, 0.0]]))
             s = b.step(targets)
-            # the raw outputs too, not only what the backend keeps (it keeps an unstable env's last good state)
-            raw = np.concatenate([b._out_state[:, -1], b._out_sens[:, -1]], axis=1)
-            states.append((np.concatenate([b._state, b._sens, raw], axis=1), s.unstable.clone()))
+            states.append((np.concatenate([b._state, b._sens], axis=1), s))
             stepping.reset_to_default(b, torch.nonzero(stepping.fallen(s, pattern.cfg) & ~s.unstable).reshape(-1))
-        (sa, ua), (sb, ub) = states
-        assert np.array_equal(sa, sb, equal_nan=True), f"states part at control step {k}"
-        assert torch.equal(ua, ub)
-        flagged += int(ua.sum())
+        (sa, ta), (sb, tb) = states
+        assert np.array_equal(sa, sb), f"states part at control step {k}"
+        for f in dataclasses.fields(ta):   # the SimState the native stepper builds in C, and numpy's
+            assert torch.equal(getattr(ta, f.name), getattr(tb, f.name)), f"{f.name} at control step {k}"
+        flagged += int(ta.unstable.sum())
     assert flagged > 0   # the bad envs were really flagged, on both
     native.close()
     rollout.close()
@@ -94,7 +94,7 @@ def test_more_threads_than_envs_and_odd_chunks_give_the_same_states():
 def test_buffers_of_the_wrong_kind_are_refused_by_name():
     b = MujocoCpuBackend(scene.CPU_SCENE, 2, stepper="native")
     s = b._native
-    ok = (b._state, b._control, b._out_state[:, 0], b._out_sens[:, 0])
+    ok = (b._state.copy(), b._control, np.zeros_like(b._state), np.zeros_like(b._sens))
     s.step(*ok)
     with pytest.raises(ValueError, match=r"state_out must be a C-contiguous float64 array of shape \(2, "):
         s.step(ok[0], ok[1], ok[2].astype(np.float32), ok[3])
@@ -104,6 +104,8 @@ def test_buffers_of_the_wrong_kind_are_refused_by_name():
         s.step(ok[0], ok[1][:, :, :3], ok[2], ok[3])
     with pytest.raises(ValueError, match="state0 must be"):
         s.step(ok[0][:, ::2], ok[1], ok[2], ok[3])
+    with pytest.raises(ValueError, match=r"bad_input must be a bool array of shape \(2,\)"):
+        s.step_kept(b._state, b._control, b._sens, np.zeros(2))
     with pytest.raises(ValueError, match="chunk_size must be >= 1"):
         native_step.NativeStepper(b.models, 2, chunk_size=0)
     b.close()
@@ -140,3 +142,60 @@ def test_without_a_compiler_auto_falls_back_to_rollout_and_native_says_why(tmp_p
             native_step.load_library()
     finally:
         native_step._load_or_reason.cache_clear()
+
+
+def _state_by_formula(b: MujocoCpuBackend) -> dict[str, np.ndarray]:
+    """The SimState fields written out from the physics state directly, without the rule table."""
+    s, sens = b._state, b._sens
+    qpos, qvel = s[:, b._qpos], s[:, b._qvel]
+    q, qd = qpos[:, b.qpos_adr], qvel[:, b.qvel_adr]
+    demand = b.kp * (b._targets - q) - b.kd * qd
+    foot = np.stack([sens[:, sl] for sl in b._foot_force], axis=1)     # found, then the force on the foot
+    return dict(base_pos=qpos[:, :3], base_quat=qpos[:, 3:7], base_lin_vel=qvel[:, :3], base_ang_vel=qvel[:, 3:6],
+                joint_pos=q, joint_vel=qd, joint_torque_demand=demand,
+                joint_torque=np.clip(demand, -b.effort_limit, b.effort_limit),
+                foot_pos=np.stack([sens[:, sl] for sl in b._foot_pos], axis=1),
+                foot_vel=np.stack([sens[:, sl] for sl in b._foot_vel], axis=1),
+                foot_force=-foot[..., 1:4], foot_contact=foot[..., 0] > 0,
+                bad_contact=(sens[:, b._bad_contact] > 0).any(axis=1), time=s[:, 0])
+
+
+@pytest.mark.parametrize("preset", ["cpu", "paper"])
+@pytest.mark.parametrize("stepper", ["native", "rollout"])
+def test_state_table_gives_the_fields_their_formulas_give(preset, stepper):
+    if stepper == "native" and NATIVE_REASON:
+        pytest.skip(f"native stepper unavailable: {NATIVE_REASON}")
+    n = 4
+    b = MujocoCpuBackend(scene.scene_config(preset), n, nthread=2, stepper=stepper)
+    b.set_gains(torch.arange(n), torch.tensor([[0.8], [1.0], [1.1], [1.2]]), torch.ones(n, 1))
+    stepping.reset_to_default(b, torch.arange(n))
+    pattern = stepping.SteppingPattern(b.cfg, n)
+    contacts = 0
+    for _ in range(12):
+        s = b.step(torch.as_tensor(pattern.targets(b.state().time)))
+        want = _state_by_formula(b)
+        for f in dataclasses.fields(s):
+            if f.name == "unstable":
+                continue
+            got = getattr(s, f.name)
+            expected = torch.as_tensor(np.ascontiguousarray(want[f.name]),
+                                       dtype=torch.bool if got.dtype == torch.bool else torch.float32)
+            assert got.shape == expected.shape, f.name
+            assert torch.equal(got, expected), f"{f.name}: {got} != {expected}"
+        contacts += int(s.foot_contact.sum())
+    assert contacts > 0                       # the feet touched the floor: the contact rules were exercised
+    b.close()
+
+
+@needs_native
+def test_a_model_changed_outside_the_per_env_fields_is_named():
+    b = MujocoCpuBackend(scene.CPU_SCENE, 3, stepper="native")
+    stepping.reset_to_default(b, torch.arange(3))
+    hold = torch.as_tensor(scene.CPU_SCENE.default_joint_pos()).expand(3, -1)
+    b.models[2].dof_damping[6] += 0.5          # not a field the backend's setters change per env
+    with pytest.raises(ValueError, match=r"env 2's MjModel differs from the others in dof_damping"):
+        for _ in range(3):                      # checked one env per step, in turn
+            b.step(hold)
+    b.close()
+    with pytest.raises(ValueError, match="per_env_fields: 'not_an_array' is not an MjModel array"):
+        native_step.NativeStepper(b.models, 1, per_env_fields=("not_an_array",))

@@ -30,20 +30,24 @@ from woi.assets.scene import SceneConfig
 from woi.sim.base import MAX_JOINT_SPEED, MU_RANGE, Backend, SimState
 from woi.sim.layout import ModelLayout
 from woi.sim.native_step import NativeStepper, NativeUnavailable
+from woi.sim.state_table import StateTable
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 STEPPERS = ("auto", "native", "rollout")
+# The MjModel arrays the setters below change per env (friction, gains, masses); all else is the base model's.
+PER_ENV_FIELDS = ("geom_friction", "actuator_gainprm", "actuator_biasprm", "body_mass", "body_inertia", "body_ipos")
 log = logging.getLogger(__name__)
 
 
-def _make_native(models, nthread: int, chunk_size: int | None, stepper: str) -> NativeStepper | None:
+def _make_native(models, nthread: int, chunk_size: int | None, stepper: str,
+                 per_env_fields: tuple[str, ...] | None) -> NativeStepper | None:
     """The native stepper, or None for rollout; `auto` falls back to rollout (with a warning) where it cannot build."""
     if stepper not in STEPPERS:
         raise ValueError(f"unknown stepper {stepper!r}; choose one of {STEPPERS}")
     if stepper == "rollout":
         return None
     try:
-        return NativeStepper(models, nthread, chunk_size or 1)
+        return NativeStepper(models, nthread, chunk_size or 1, per_env_fields)
     except NativeUnavailable as e:
         if stepper == "native":
             raise
@@ -52,9 +56,11 @@ def _make_native(models, nthread: int, chunk_size: int | None, stepper: str) -> 
 
 
 class MujocoCpuBackend(Backend):
+    TIME_TOLERANCE = 0.5   # substeps: a step that did not advance the clock by decimation x dt (± this) diverged
+
     def __init__(self, cfg: SceneConfig, num_envs: int, nthread: int | None = None,
                  device: str | torch.device = "cpu", chunk_size: int | None = None,
-                 stepper: str | None = None) -> None:
+                 stepper: str | None = None, per_env_fields: tuple[str, ...] | None = PER_ENV_FIELDS) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.cfg = cfg
@@ -66,7 +72,7 @@ class MujocoCpuBackend(Backend):
         self.nthread = nthread or os.cpu_count() or 1
         self.datas = [mujoco.MjData(m) for _ in range(self.nthread)]
         self._native = _make_native(self.models, self.nthread, chunk_size,
-                                    stepper or os.environ.get("WOI_STEPPER") or "auto")
+                                    stepper or os.environ.get("WOI_STEPPER") or "auto", per_env_fields)
         self.stepper = "native" if self._native else "rollout"
         self._pool = None if self._native else mujoco.rollout.Rollout(nthread=self.nthread)
         # Envs handed to a thread at a time: the native pool hands them out one by one (its prefetch covers
@@ -92,16 +98,22 @@ class MujocoCpuBackend(Backend):
         self.kd = np.tile(self.nominal_kd, (num_envs, 1))
         self.joint_range = layout.joint_range
 
-        # Buffers reused every step (rollout with skip_checks wants exact float64 shapes).
+        # Buffers reused every step (rollout with skip_checks wants exact float64 shapes); rollout writes every
+        # substep's state, the native stepper steps self._state in place.
         nstep = cfg.decimation
         self._control = np.zeros((num_envs, nstep, m.nu))
-        # rollout writes every substep; the native stepper only the last
-        self._out_state = np.zeros((num_envs, 1 if self._native else nstep, self.nstate))
-        self._out_sens = np.zeros((num_envs, 1 if self._native else nstep, m.nsensordata))
+        self._out_state = None if self._native else np.zeros((num_envs, nstep, self.nstate))
+        self._out_sens = None if self._native else np.zeros((num_envs, nstep, m.nsensordata))
         self._state = np.zeros((num_envs, self.nstate))
         self._sens = np.zeros((num_envs, m.nsensordata))
         self._targets = np.tile(cfg.default_joint_pos(), (num_envs, 1))
         self._unstable = np.zeros(num_envs, dtype=bool)
+        self.table = StateTable.build(layout, m.nq, self.nstate, num_envs)
+        if self._native:
+            self._native.attach_state_table(
+                self.table, kp=self.kp, kd=self.kd, targets=self._targets, effort_limit=self.effort_limit,
+                dt_call=cfg.decimation * cfg.timestep, time_tol=self.TIME_TOLERANCE * cfg.timestep,
+                max_speed=MAX_JOINT_SPEED, qvel_start=self._qvel.start)
 
         data = self.datas[0]
         mujoco.mj_resetData(m, data)
@@ -206,20 +218,20 @@ class MujocoCpuBackend(Backend):
         t = np.where(bad_input[:, None], self._targets, t)   # a NaN action holds the previous targets
         self._targets[:] = t
         self._control[:] = t[:, None, :]
+        if self._native:   # the stability test and the SimState of each env done in C (state_table.py)
+            buffer, self._unstable = self._native.step_kept(self._state, self._control, self._sens, bad_input)
+            return self.table.unpack(buffer, self._unstable, self.device)
         time_before = self._state[:, 0].copy()
-        if self._native:
-            self._native.step(self._state, self._control, self._out_state[:, 0], self._out_sens[:, 0])
-        else:
-            self._pool.rollout(self.models, self.datas, self._state, self._control, skip_checks=True,
-                               nstep=self.cfg.decimation, state=self._out_state, sensordata=self._out_sens,
-                               chunk_size=self.chunk_size)
+        self._pool.rollout(self.models, self.datas, self._state, self._control, skip_checks=True,
+                           nstep=self.cfg.decimation, state=self._out_state, sensordata=self._out_sens,
+                           chunk_size=self.chunk_size)
         new_state = self._out_state[:, -1]
         new_sens = self._out_sens[:, -1]
-        expected_time = time_before + self.cfg.decimation * self.cfg.timestep
+        expected_time = time_before + self.cfg.decimation * self.cfg.timestep   # as batch_step.c's `stable`
         # MuJoCo resets a diverging mjData itself (time goes back to 0); catch that, NaNs and explosions.
         # (A NaN joint speed compares False with the bound, but the isfinite test has caught it already.)
         unstable = (~np.isfinite(new_state).all(axis=1) | ~np.isfinite(new_sens).all(axis=1)
-                    | (np.abs(new_state[:, 0] - expected_time) > 0.5 * self.cfg.timestep)
+                    | (np.abs(new_state[:, 0] - expected_time) > self.TIME_TOLERANCE * self.cfg.timestep)
                     | (np.abs(new_state[:, self._qvel]) > MAX_JOINT_SPEED).any(axis=1)
                     | bad_input)
         if unstable.any():   # unstable envs keep their last good state until the env resets them
@@ -234,32 +246,8 @@ class MujocoCpuBackend(Backend):
 
     # ------------------------------------------------------------------ outputs
     def state(self) -> SimState:
-        s, sens = self._state, self._sens
-        qpos, qvel = s[:, self._qpos], s[:, self._qvel]
-        q, qd = qpos[:, self.qpos_adr], qvel[:, self.qvel_adr]
-        demand = self.kp * (self._targets - q) - self.kd * qd
-        torque = np.clip(demand, -self.effort_limit, self.effort_limit)
-        foot_raw = np.stack([sens[:, sl] for sl in self._foot_force], axis=1)   # (N, F, 4): found, force
-        quat = qpos[:, 3:7]
-        # Free-joint qvel[3:6] is the angular velocity in the body frame: what the pelvis IMU measures.
-        as_t = lambda x, dtype=torch.float32: torch.as_tensor(np.ascontiguousarray(x), dtype=dtype, device=self.device)  # noqa: E731
-        return SimState(
-            base_pos=as_t(qpos[:, 0:3]),
-            base_quat=as_t(quat),
-            base_lin_vel=as_t(qvel[:, 0:3]),
-            base_ang_vel=as_t(qvel[:, 3:6]),
-            joint_pos=as_t(q),
-            joint_vel=as_t(qd),
-            joint_torque=as_t(torque),
-            joint_torque_demand=as_t(demand),
-            foot_pos=as_t(np.stack([sens[:, sl] for sl in self._foot_pos], axis=1)),
-            foot_vel=as_t(np.stack([sens[:, sl] for sl in self._foot_vel], axis=1)),
-            foot_force=as_t(-foot_raw[..., 1:4]),   # the sensor reports the foot's force on the floor
-            foot_contact=as_t(foot_raw[..., 0] > 0, torch.bool),
-            bad_contact=as_t((sens[:, self._bad_contact] > 0).any(axis=1), torch.bool),
-            unstable=as_t(self._unstable, torch.bool),
-            time=as_t(s[:, 0]),
-        )
+        buffer = self.table.fill(self._state, self._sens, self.kp, self.kd, self._targets, self.effort_limit)
+        return self.table.unpack(buffer, self._unstable, self.device)
 
     def close(self) -> None:
         (self._native or self._pool).close()
