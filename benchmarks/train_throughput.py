@@ -14,7 +14,9 @@ only less work per env step can.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import sys
 import tempfile
 import time
 
@@ -51,7 +53,8 @@ def main() -> None:
     if args.num_envs:
         exp.env.num_envs = args.num_envs
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = Trainer(exp, tmp, quiet=True)
+        with contextlib.redirect_stdout(sys.stderr):         # rsl_rl prints the models: keep stdout JSON
+            trainer = Trainer(exp, tmp, quiet=True)
         trainer.learn(1)                                     # warm-up iteration (allocations, first resets)
         history = trainer.learn(args.iterations)[-args.iterations:]
         env_rate, env_cpu_rate = bare_env_rate(trainer.env, exp.train.num_steps_per_env * args.iterations)
