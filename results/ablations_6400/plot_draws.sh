@@ -13,5 +13,6 @@ python scripts/plot_draws.py --out $R/ablations_6400/draws.png \
   "w/o both=$R/ablations_6400/episodes1000_wo_both_6400_reseed2.json" \
   "WoI_1D-CNN=$R/ablations_6400/episodes1000_woi_1dcnn_6400.json" \
   "WoI_1D-CNN=$R/ablations_6400/episodes1000_woi_1dcnn_6400_reseed1.json" \
+  "WoI_1D-CNN=$R/ablations_6400/episodes1000_woi_1dcnn_6400_reseed2.json" \
   "WoI_LSTM=$R/ablations_6400/episodes1000_woi_lstm_6400.json" \
   "WoI_LSTM=$R/ablations_6400/episodes1000_woi_lstm_6400_reseed1.json" "$@"
