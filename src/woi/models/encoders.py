@@ -14,6 +14,8 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
+from woi.models.recurrent import lstm_outputs
+
 ENCODERS = ("cnn2d", "cnn1d", "lstm", "none")
 
 
@@ -78,8 +80,7 @@ class LSTMEncoder(nn.Module):
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
         seq = h.flatten(1, 2).transpose(1, 2)      # (B, L, C·J), oldest first
-        out, _ = self.lstm(seq)
-        return self.head(out[:, -1])
+        return self.head(lstm_outputs(self.lstm, seq)[:, -1])
 
 
 class NoEncoder(nn.Module):
