@@ -119,25 +119,3 @@ def test_export_wrapper_matches_deterministic_actor():
     out = wrapper(*[obs[g] for g in wrapper.input_names])
     assert torch.allclose(out, a(obs), atol=1e-6)
     assert [t.shape[1:] for t in wrapper.get_dummy_inputs()] == [obs[g].shape[1:] for g in wrapper.input_names]
-
-
-def test_lstm_kernel_choice_keeps_the_function_and_its_gradient():
-    """woi.models.recurrent runs the native kernel under autograd and oneDNN's without: the same
-    outputs to rounding, the same gradients, exactly nn.LSTM's outputs without gradients, and the
-    global oneDNN switch restored."""
-    from woi.models.recurrent import lstm_outputs
-    torch.manual_seed(0)
-    lstm = torch.nn.LSTM(DE, 16, batch_first=True)
-    seq = torch.randn(32, LE, DE)
-    with torch.no_grad():
-        reference = lstm(seq)[0]
-        assert torch.equal(lstm_outputs(lstm, seq), reference)
-    mkldnn_before = torch.backends.mkldnn.enabled
-    out = lstm_outputs(lstm, seq)
-    assert torch.backends.mkldnn.enabled == mkldnn_before
-    assert out.requires_grad
-    torch.testing.assert_close(out, reference, rtol=1e-5, atol=1e-6)
-    grads = torch.autograd.grad(out[:, -1].square().sum(), list(lstm.parameters()))
-    expected = torch.autograd.grad(lstm(seq)[0][:, -1].square().sum(), list(lstm.parameters()))
-    for g, e in zip(grads, expected, strict=True):
-        torch.testing.assert_close(g, e, rtol=1e-4, atol=1e-5)

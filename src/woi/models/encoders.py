@@ -14,8 +14,6 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from woi.models.recurrent import lstm_outputs
-
 ENCODERS = ("cnn2d", "cnn1d", "lstm", "none")
 
 
@@ -80,7 +78,8 @@ class LSTMEncoder(nn.Module):
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
         seq = h.flatten(1, 2).transpose(1, 2)      # (B, L, C·J), oldest first
-        return self.head(lstm_outputs(self.lstm, seq)[:, -1])
+        out, _ = self.lstm(seq)
+        return self.head(out[:, -1])
 
 
 class NoEncoder(nn.Module):

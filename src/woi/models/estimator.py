@@ -7,8 +7,6 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from woi.models.recurrent import lstm_outputs
-
 
 class FrictionEstimator(nn.Module):
     def __init__(self, input_dim: int, hidden: int = 64, mlp_hidden: int = 32):
@@ -18,7 +16,8 @@ class FrictionEstimator(nn.Module):
 
     def forward(self, o_est: torch.Tensor) -> torch.Tensor:
         """o_est: (B, L, D), oldest first → μ_est (B, 1)."""
-        return self.mlp(lstm_outputs(self.lstm, o_est)[:, -1])
+        out, _ = self.lstm(o_est)
+        return self.mlp(out[:, -1])
 
     def loss(self, o_est: torch.Tensor, mu_contact: torch.Tensor) -> torch.Tensor:
         return (self(o_est) - mu_contact.reshape(-1, 1)).square().mean()
