@@ -15,4 +15,5 @@ python scripts/plot_draws.py --out $R/ablations_6400/draws.png \
   "WoI_1D-CNN=$R/ablations_6400/episodes1000_woi_1dcnn_6400_reseed1.json" \
   "WoI_1D-CNN=$R/ablations_6400/episodes1000_woi_1dcnn_6400_reseed2.json" \
   "WoI_LSTM=$R/ablations_6400/episodes1000_woi_lstm_6400.json" \
-  "WoI_LSTM=$R/ablations_6400/episodes1000_woi_lstm_6400_reseed1.json" "$@"
+  "WoI_LSTM=$R/ablations_6400/episodes1000_woi_lstm_6400_reseed1.json" \
+  "WoI_LSTM=$R/ablations_6400/episodes1000_woi_lstm_6400_reseed2.json" "$@"
