@@ -2,7 +2,7 @@
 R=results
 python scripts/plot_draws.py --out $R/ablations_6400/draws.png \
   "WoI=$R/episodes_1000/results_woi.json" "WoI=$R/from_wo_vlm/episodes1000_woi_reseed1_6400.json" \
-  "WoI=$R/from_wo_vlm/episodes1000_woi_reseed2_6400.json" \
+  "WoI=$R/from_wo_vlm/episodes1000_woi_reseed2_6400.json" "WoI=$R/from_wo_vlm/episodes1000_woi_reseed2_s28_6400.json" \
   "w/o VLM=$R/from_wo_vlm/episodes1000_wo_vlm_6400.json" "w/o VLM=$R/from_wo_vlm/episodes1000_wo_vlm_reseed1_6400.json" \
   "w/o VLM=$R/from_wo_vlm/episodes1000_wo_vlm_reseed2_6400.json" \
   "w/o estimator=$R/ablations_6400/episodes1000_wo_estimator_6400.json" \
