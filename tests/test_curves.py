@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from woi.rl.curve import _smoothed, load_history, plot_curves
+from woi.rl.curve import _smoothed, load_history, plot_curves, window_means
 
 
 def _history(n: int, rate: float) -> list[dict]:
@@ -48,6 +48,17 @@ def test_cli_needs_one_label_per_run(tmp_path):
            "-o", str(tmp_path / "c.png")]
     dup = subprocess.run(cmd, capture_output=True, text=True)
     assert dup.returncode != 0 and "duplicates" in dup.stderr
-    ok = subprocess.run(cmd + ["--labels", "x", "y"], capture_output=True, text=True)
+    ok = subprocess.run(cmd + ["--labels", "x", "y", "--at", "5", "9", "--window", "2"], capture_output=True, text=True)
     assert ok.returncode == 0, ok.stderr
+    assert "  x: 5: 3.50 (35)" in ok.stdout and "9:" not in ok.stdout   # the mean of rewards 3 and 4; 9 not reached
     assert (tmp_path / "c.png").exists()
+
+
+def test_window_means_skip_unreached_iterations():
+    history = _history(100, 1.0)          # mean_reward = iteration - 1
+    rows = window_means(history, [50, 100, 150], window=50)
+    assert [r["iteration"] for r in rows] == [50, 100]    # 150 not reached: no partial mean
+    assert rows[0]["mean_reward"] == pytest.approx(24.5) and rows[1]["mean_reward"] == pytest.approx(74.5)
+    assert rows[1]["mean_episode_length"] == pytest.approx(745.0) and rows[1]["env_steps"] == 6144 * 100
+    with pytest.raises(ValueError, match="window = 0"):
+        window_means(history, [50], window=0)

@@ -187,7 +187,7 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _curves(args: argparse.Namespace) -> int:
-    from woi.rl.curve import load_history, plot_curves  # noqa: PLC0415
+    from woi.rl.curve import load_history, plot_curves, window_means  # noqa: PLC0415
     labels = args.labels or [Path(src).stem if Path(src).is_file() else Path(src).name for src in args.sources]
     if len(labels) != len(args.sources):
         raise SystemExit(f"--labels: {len(labels)} labels for {len(args.sources)} runs")
@@ -195,6 +195,12 @@ def _curves(args: argparse.Namespace) -> int:
         raise SystemExit(f"--labels: {labels} has duplicates; name each run with --labels")
     histories = {label: load_history(src) for label, src in zip(labels, args.sources)}
     print(plot_curves(histories, args.out, x=args.x, smooth=args.smooth))
+    if args.at:
+        print(f"mean over the {args.window} iterations up to each: reward (episode length)")
+        for label, history in histories.items():
+            cells = [f"{r['iteration']}: {r['mean_reward']:.2f} ({r['mean_episode_length']:.0f})"
+                     for r in window_means(history, args.at, args.window)]
+            print(f"  {label}: " + ("; ".join(cells) or "none of these iterations reached"))
     return 0
 
 
@@ -283,4 +289,8 @@ def register(sub) -> None:
     c.add_argument("--x", choices=("env_steps", "hours"), default="env_steps")
     c.add_argument("--smooth", type=int, default=1, help="trailing mean over this many iterations")
     c.add_argument("--labels", nargs="+", help="legend names, one per source (default: their file names)")
+    c.add_argument("--at", nargs="+", type=int, metavar="ITERATION",
+                   help="also print each run's mean reward and episode length over the --window iterations "
+                        "up to these iterations (e.g. a schedule's stage ends)")
+    c.add_argument("--window", type=int, default=50, help="iterations per --at mean")
     c.set_defaults(func=_curves)

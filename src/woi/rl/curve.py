@@ -47,6 +47,23 @@ def _smoothed(ys: list[float], window: int) -> list[float]:
     return out
 
 
+def window_means(history: list[dict], at: list[int], window: int = 50,
+                 keys: tuple[str, ...] = ("mean_reward", "mean_episode_length")) -> list[dict]:
+    """Each key's mean over the `window` iterations up to each iteration in `at`: the figure TRAINING.md
+    compares recipes by (one iteration's reward is too noisy). An iteration the run has not reached
+    all of its window of is left out, so a shorter run does not report a partial mean."""
+    if window < 1:
+        raise ValueError(f"window = {window}: must be >= 1 (iterations)")
+    rows = []
+    for end in at:
+        span = [r for r in history if end - window < r["iteration"] <= end]
+        if len(span) == window:
+            rows.append({"iteration": end, "env_steps": span[-1]["env_steps"],
+                         "wall_hours": span[-1]["wall_seconds"] / 3600,
+                         **{k: sum(r[k] for r in span) / window for k in keys if k in span[-1]}})
+    return rows
+
+
 def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "env_steps", smooth: int = 1) -> Path:
     """Each run's curve in every panel, against `x` ("env_steps" or "hours"); a legend when there are several."""
     if x not in X_AXES:
