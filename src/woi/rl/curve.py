@@ -59,7 +59,6 @@ def window_means(history: list[dict], at: list[int], window: int = 50,
         span = [r for r in history if end - window < r["iteration"] <= end]
         if len(span) == window:
             rows.append({"iteration": end, "env_steps": span[-1]["env_steps"],
-                         "wall_hours": span[-1]["wall_seconds"] / 3600,
                          **{k: sum(r[k] for r in span) / window for k in keys if k in span[-1]}})
     return rows
 
