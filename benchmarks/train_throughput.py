@@ -4,11 +4,15 @@ measured in the same run on the same preset, with the split between collection a
     python benchmarks/train_throughput.py [--preset cpu] [--method woi] [--iterations 3]
         [--set train.ppo.num_learning_epochs=3 ...]   # the same overrides as `woi train --set`
 
+    python benchmarks/train_throughput.py --reference-method legged_gym   # and an MLP policy, same run
+
 Prints JSON; `ratio` = training steps/s ÷ bare env steps/s (target ≥ 0.6 on the cpu preset). Beside it, the
 same figures per CPU-second of the process (all threads, MuJoCo's pool included): how busy the cores were in
 each phase, and `ratio_if_no_core_idled`, the ratio training would reach if it kept every core busy all the
 time (its CPU work spread perfectly over the cores). That bound is what no overlap or scheduling can pass:
-only less work per env step can.
+only less work per env step can. `--reference-method` measures a second method after the first, with the same
+preset, overrides and iterations, and prints its figures under `reference`: how much of the gap to the target is the
+policy network's (the LeggedGym-style MLP policy on the same trainer) rather than the training code's.
 """
 
 from __future__ import annotations
@@ -40,24 +44,18 @@ def bare_env_rate(env, steps: int) -> tuple[float, float]:
         return n / (time.perf_counter() - t), n / (time.process_time() - c)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--preset", default="cpu")
-    ap.add_argument("--method", default="woi")
-    ap.add_argument("--num-envs", type=int, default=None)
-    ap.add_argument("--iterations", type=int, default=3)
-    ap.add_argument("--set", nargs="+", default=[], metavar="PATH=VALUE", help="config overrides, as woi train")
-    args = ap.parse_args()
-    exp = experiment(args.preset, args.method)
-    apply_overrides(exp, args.set)
-    if args.num_envs:
-        exp.env.num_envs = args.num_envs
+def measure(preset: str, method: str, overrides: list[str], num_envs: int | None, iterations: int) -> dict:
+    """Train `iterations` PPO iterations after a warm-up one, then step the bare env as many env steps."""
+    exp = experiment(preset, method)
+    apply_overrides(exp, overrides)
+    if num_envs:
+        exp.env.num_envs = num_envs
     with tempfile.TemporaryDirectory() as tmp:
         with contextlib.redirect_stdout(sys.stderr):         # rsl_rl prints the models: keep stdout JSON
             trainer = Trainer(exp, tmp, quiet=True)
         trainer.learn(1)                                     # warm-up iteration (allocations, first resets)
-        history = trainer.learn(args.iterations)[-args.iterations:]
-        env_rate, env_cpu_rate = bare_env_rate(trainer.env, exp.train.num_steps_per_env * args.iterations)
+        history = trainer.learn(iterations)[-iterations:]
+        env_rate, env_cpu_rate = bare_env_rate(trainer.env, exp.train.num_steps_per_env * iterations)
     cores = all_cores()
     collect = sum(r["collect_s"] for r in history)
     update = sum(r["update_s"] for r in history)
@@ -66,8 +64,8 @@ def main() -> None:
     steps = sum(exp.train.num_steps_per_env * exp.env.num_envs for _ in history)
     train_rate = steps / (collect + update)
     train_cpu_rate = steps / (collect_cpu + update_cpu)
-    print(json.dumps({
-        "preset": args.preset, "method": args.method, "num_envs": exp.env.num_envs, "overrides": args.set,
+    return {
+        "preset": preset, "method": method, "num_envs": exp.env.num_envs, "overrides": overrides,
         "learning_epochs": exp.train.ppo.num_learning_epochs, "mini_batches": exp.train.ppo.num_mini_batches,
         "steps_per_iteration": exp.train.num_steps_per_env * exp.env.num_envs,
         "train_env_steps_per_s": round(train_rate, 1),
@@ -84,7 +82,27 @@ def main() -> None:
         "cpu_time_ratio": round(train_cpu_rate / env_cpu_rate, 3),
         # training's CPU work spread over every core with no idle time, against the bare env as measured
         "ratio_if_no_core_idled": round(train_cpu_rate * cores / env_rate, 3),
-    }, indent=2))
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--method", default="woi")
+    ap.add_argument("--reference-method", default=None, metavar="METHOD",
+                    help="also measure this method (e.g. legged_gym) in the same run, after the first")
+    ap.add_argument("--num-envs", type=int, default=None)
+    ap.add_argument("--iterations", type=int, default=3)
+    ap.add_argument("--set", nargs="+", default=[], metavar="PATH=VALUE", help="config overrides, as woi train")
+    args = ap.parse_args()
+    result = measure(args.preset, args.method, args.set, args.num_envs, args.iterations)
+    if args.reference_method:
+        ref = measure(args.preset, args.reference_method, args.set, args.num_envs, args.iterations)
+        result["reference"] = {k: ref[k] for k in ("method", "train_env_steps_per_s", "bare_env_steps_per_s", "ratio",
+                                                   "collection_s_per_iteration", "update_s_per_iteration",
+                                                   "ratio_if_no_core_idled")}
+        result["train_rate_vs_reference"] = round(result["train_env_steps_per_s"] / ref["train_env_steps_per_s"], 3)
+    print(json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":
