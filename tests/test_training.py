@@ -1,10 +1,12 @@
-"""Training: repeatable seeds, resume after a kill, the paper preset's smoke run."""
+"""Training: repeatable seeds, resume after a kill, the paper preset's smoke run, the throughput benchmark."""
 
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -32,6 +34,20 @@ def test_same_seed_same_run(tmp_path):
     assert [r["loss/value"] for r in c] != [r["loss/value"] for r in a]
     # each phase's CPU time (all threads) is kept beside its wall time: benchmarks/train_throughput.py reads both
     assert all(r["collect_cpu_s"] > 0 and r["update_cpu_s"] > 0 for r in a)
+
+
+def test_throughput_benchmark_measures_the_reference_method_in_the_same_run():
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "train_throughput.py"
+    proc = subprocess.run([sys.executable, str(script), "--num-envs", "8", "--iterations", "1",
+                           "--reference-method", "legged_gym", "--set", "train.num_steps_per_env=4"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout)
+    assert result["method"] == "woi" and result["steps_per_iteration"] == 32
+    assert result["reference"]["method"] == "legged_gym"
+    assert result["ratio"] > 0 and result["reference"]["ratio"] > 0
+    assert result["train_rate_vs_reference"] == pytest.approx(
+        result["train_env_steps_per_s"] / result["reference"]["train_env_steps_per_s"], abs=2e-3)
 
 
 def test_checkpoint_rejects_another_preset(tmp_path):
