@@ -6,7 +6,8 @@ measured in the same run on the same preset, with the split between collection a
 
     python benchmarks/train_throughput.py --reference-method legged_gym   # and an MLP policy, same run
 
-Prints JSON; `ratio` = training steps/s ÷ bare env steps/s (target ≥ 0.6 on the cpu preset). Beside it, the
+Prints JSON; `ratio` = training steps/s ÷ bare env steps/s (target ≥ 0.6 on the cpu preset), the bare env stepped
+for a rollout's worth of steps after each training iteration, so that the machine's drift reaches both. Beside it, the
 same figures per CPU-second of the process (all threads, MuJoCo's pool included): how busy the cores were in
 each phase, and `ratio_if_no_core_idled`, the ratio training would reach if it kept every core busy all the
 time (its CPU work spread perfectly over the cores). That bound is what no overlap or scheduling can pass:
@@ -32,20 +33,18 @@ from woi.rl.trainer import Trainer
 from woi.utils.threads import all_cores, torch_threads
 
 
-def bare_env_rate(env, steps: int) -> tuple[float, float]:
-    """(env steps per wall second, per CPU-second) of the env stepped with small random actions."""
+def step_bare_env(env, steps: int) -> tuple[float, float]:
+    """(wall s, CPU s) of `steps` env steps with small random actions: the env with no policy or update."""
     actions = torch.zeros(env.num_envs, env.num_actions)
     with torch.inference_mode(), torch_threads(1):
-        env.reset_all()
         t, c = time.perf_counter(), time.process_time()
         for _ in range(steps):
             env.step(actions + 0.05 * torch.randn_like(actions))
-        n = steps * env.num_envs
-        return n / (time.perf_counter() - t), n / (time.process_time() - c)
+        return time.perf_counter() - t, time.process_time() - c
 
 
 def measure(preset: str, method: str, overrides: list[str], num_envs: int | None, iterations: int) -> dict:
-    """Train `iterations` PPO iterations after a warm-up one, then step the bare env as many env steps."""
+    """Train `iterations` PPO iterations after a warm-up one, each followed by as many bare env steps."""
     exp = experiment(preset, method)
     apply_overrides(exp, overrides)
     if num_envs:
@@ -54,8 +53,16 @@ def measure(preset: str, method: str, overrides: list[str], num_envs: int | None
         with contextlib.redirect_stdout(sys.stderr):         # rsl_rl prints the models: keep stdout JSON
             trainer = Trainer(exp, tmp, quiet=True)
         trainer.learn(1)                                     # warm-up iteration (allocations, first resets)
-        history = trainer.learn(iterations)[-iterations:]
-        env_rate, env_cpu_rate = bare_env_rate(trainer.env, exp.train.num_steps_per_env * iterations)
+        # Each training iteration is followed by a rollout's worth of bare env steps, from the state training left:
+        # the machine's speed drifts by tens of percent within a minute here, and interleaving puts the same drift
+        # in both rates (session 30: WoI's ratio 0.455-0.467 over four runs, against 0.373-0.458 measured after).
+        history, bare_wall, bare_cpu = [], 0.0, 0.0
+        for _ in range(iterations):
+            history += trainer.learn(1)[-1:]         # learn returns the whole run's history
+            wall, cpu = step_bare_env(trainer.env, exp.train.num_steps_per_env)
+            bare_wall, bare_cpu = bare_wall + wall, bare_cpu + cpu
+    bare_steps = exp.train.num_steps_per_env * iterations * exp.env.num_envs
+    env_rate, env_cpu_rate = bare_steps / bare_wall, bare_steps / bare_cpu
     cores = all_cores()
     collect = sum(r["collect_s"] for r in history)
     update = sum(r["update_s"] for r in history)
