@@ -61,20 +61,20 @@ def measure(preset: str, method: str, overrides: list[str], num_envs: int | None
             history += trainer.learn(1)[-1:]         # learn returns the whole run's history
             wall, cpu = step_bare_env(trainer.env, exp.train.num_steps_per_env)
             bare_wall, bare_cpu = bare_wall + wall, bare_cpu + cpu
-    bare_steps = exp.train.num_steps_per_env * iterations * exp.env.num_envs
-    env_rate, env_cpu_rate = bare_steps / bare_wall, bare_steps / bare_cpu
+    steps_per_iteration = exp.train.num_steps_per_env * exp.env.num_envs
+    steps = steps_per_iteration * iterations                # trained, and stepped bare, alike
+    env_rate, env_cpu_rate = steps / bare_wall, steps / bare_cpu
     cores = all_cores()
     collect = sum(r["collect_s"] for r in history)
     update = sum(r["update_s"] for r in history)
     collect_cpu = sum(r["collect_cpu_s"] for r in history)
     update_cpu = sum(r["update_cpu_s"] for r in history)
-    steps = sum(exp.train.num_steps_per_env * exp.env.num_envs for _ in history)
     train_rate = steps / (collect + update)
     train_cpu_rate = steps / (collect_cpu + update_cpu)
     return {
         "preset": preset, "method": method, "num_envs": exp.env.num_envs, "overrides": overrides,
         "learning_epochs": exp.train.ppo.num_learning_epochs, "mini_batches": exp.train.ppo.num_mini_batches,
-        "steps_per_iteration": exp.train.num_steps_per_env * exp.env.num_envs,
+        "steps_per_iteration": steps_per_iteration,
         "train_env_steps_per_s": round(train_rate, 1),
         "collection_env_steps_per_s": round(steps / collect, 1),
         "bare_env_steps_per_s": round(env_rate, 1),
