@@ -159,3 +159,16 @@ def test_eval_saves_each_scenario_and_joins_a_split_suite(checkpoint, tmp_path, 
     assert "results_woi.json: replacing the evaluation of" in capsys.readouterr().out   # and says so
     names, rows = results()
     assert names == ["mu=0.5"] and rows["mu=0.5"]["n_episodes"] == 2
+
+    # A retrained policy saved under the same path, method and iteration is another checkpoint.
+    shipped = tmp_path / "policy.pt"
+    state = torch.load(checkpoint, weights_only=False)
+    torch.save(state, shipped)
+    same_file = ["eval", str(shipped), "--episodes", "2", "--num-envs", "1", "--out", str(tmp_path)]
+    assert woi_main(same_file + ["--scenarios", "mu=0.5"]) == 0
+    state["alg"]["actor_state_dict"]["mlp.0.bias"] += 0.1
+    torch.save(state, shipped)
+    capsys.readouterr()
+    assert woi_main(same_file + ["--scenarios", "mu=1.0"]) == 0
+    assert "results_woi.json: replacing the evaluation of" in capsys.readouterr().out
+    assert results()[0] == ["mu=1.0"]

@@ -252,7 +252,34 @@ def test_a_cpu_schedule_carries_over_to_the_waist_preset_but_not_to_the_paper_pr
     assert not schedule.fits("paper")
 
 
-@pytest.mark.parametrize("name, checkpoint", [("woi_from_wo_vlm_cpu", "cpu_woi.pt"),
+def test_the_cpu_network_is_the_shipped_policys_and_the_base_overrides_give_table_3s():
+    from dataclasses import asdict
+
+    from woi.configs.presets import CPU_BASE_NETWORK_OVERRIDES
+    from woi.rl.checkpoint import SHIPPED_POLICY
+    from woi.rl.cli import apply_overrides
+
+    def network(exp_dict):
+        model = exp_dict["train"]["model"]
+        sizes = {k: list(model[k]) if k.endswith("dims") else model[k]
+                 for k in ("latent_dim", "estimator_hidden", "hidden_dims", "critic_hidden_dims")}
+        return sizes | {"window": exp_dict["env"]["observations"]["estimator_history_length"]}
+
+    def sizes_of(exp):
+        return network({"train": asdict(exp.train), "env": asdict(exp.env)})
+
+    assert network(load_checkpoint(SHIPPED_POLICY)["experiment"]) == sizes_of(experiment("cpu", "woi"))
+    ablation = experiment("cpu", "wo_vlm")
+    shipped_ablation = network(load_checkpoint(SHIPPED_POLICY.parent / "cpu_wo_vlm.pt")["experiment"])
+    assert sizes_of(ablation) != shipped_ablation
+    apply_overrides(ablation, list(CPU_BASE_NETWORK_OVERRIDES))
+    assert sizes_of(ablation) == shipped_ablation
+    # the baselines keep the base MLPs they shipped with
+    assert network(load_checkpoint(SHIPPED_POLICY.parent / "cpu_legged_gym.pt")["experiment"])["hidden_dims"] == \
+        list(experiment("cpu", "legged_gym").train.model.hidden_dims)
+
+
+@pytest.mark.parametrize("name, checkpoint", [("woi_cpu", "cpu_woi.pt"),
                                               ("shipped_woi_cpu", "cpu_wo_vlm.pt"), ("shipped_dwl_cpu", "cpu_dwl.pt")])
 def test_shipped_checkpoint_holds_its_schedules_settings(name, checkpoint):
     from woi.rl.checkpoint import SHIPPED_POLICY
@@ -264,8 +291,7 @@ def test_shipped_checkpoint_holds_its_schedules_settings(name, checkpoint):
     assert shipped["iteration"] <= stages[-1].until
     if checkpoint == "cpu_woi.pt":
         assert stages[-1].until == shipped["iteration"]
-        assert shipped["lineage"][0]["method"] == "wo_vlm"     # its run started as the shipped w/o VLM one
-        assert shipped["lineage"][0]["iteration"] == get_schedule(name).starts_at
+        assert shipped["lineage"] == []       # trained from scratch, not widened from another run
     _, final = overrides_at(stages, shipped["iteration"] - 1)
     got = shipped["experiment"]
     last = dict(item.split("=") for item in final)     # a later stage's setting wins

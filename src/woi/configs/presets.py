@@ -21,6 +21,19 @@ ROBOT_MODEL_VARIANT_OF = {"cpu_waist": "cpu"}
 METHODS = ("woi", "wo_vlm", "wo_estimator", "wo_both", "woi_1dcnn", "woi_lstm", "legged_gym", "dwl")
 
 
+# The cpu presets' WoI network (its ablations' too; the baselines keep the base MLPs): every part of Fig. 2
+# at half the base sizes, with an estimator window of 5 steps (0.1 s) instead of 10. Through the same
+# schedule it learned as much per env step and walked ice as well as the base sizes (TRAINING.md items
+# 62-63), and it trains at ≈ 0.6 of the bare env's rate against ≈ 0.45 (benchmarks/README.md, sessions
+# 30-31). Table 3's ablations and the policies shipped until session 30 have the base sizes; `--set` with
+# CPU_BASE_NETWORK_OVERRIDES trains those.
+CPU_NETWORK = dict(latent_dim=16, estimator_hidden=16, hidden_dims=(128, 64, 32), critic_hidden_dims=(128, 64, 32))
+CPU_ESTIMATOR_WINDOW = 5
+CPU_BASE_NETWORK_OVERRIDES = ("env.observations.estimator_history_length=10", "train.model.latent_dim=32",
+                              "train.model.estimator_hidden=32", "train.model.hidden_dims=[256,128,64]",
+                              "train.model.critic_hidden_dims=[256,128,64]")
+
+
 @dataclass
 class Experiment:
     preset: str
@@ -83,5 +96,8 @@ def experiment(preset: str = "cpu", method: str = "woi") -> Experiment:
     if preset == "paper":
         train = replace(train, model=replace(train.model, hidden_dims=(512, 256, 128)), max_iterations=30000)
     env, model = _method_diff(method, env, train.model)
+    if ROBOT_MODEL_VARIANT_OF.get(preset, preset) == "cpu" and model.actor == "woi":
+        env.observations = replace(env.observations, estimator_history_length=CPU_ESTIMATOR_WINDOW)
+        model = replace(model, **CPU_NETWORK)
     return Experiment(preset, method, env, replace(train, model=model))
 

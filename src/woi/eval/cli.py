@@ -48,7 +48,8 @@ def _eval(args: argparse.Namespace) -> int:
     for policy, path, key in zip(policies, checkpoints, keys):
         meta = {"checkpoint": str(path), "preset": policy.exp.preset, "method": policy.exp.method,
                 "env_steps": policy.checkpoint.get("env_steps"), "iteration": policy.checkpoint.get("iteration"),
-                "eval": cfg.to_dict(), "num_envs": args.num_envs}   # the draw of each episode depends on it
+                "actor_sha256": policy.weights_sha256(), "eval": cfg.to_dict(),
+                "num_envs": args.num_envs}   # the draw of each episode depends on it
         results_path, bands_path = out / f"results_{key}.json", _speed_bands_path(out, key)
         results, bands = _earlier_scenarios(results_path, bands_path, meta, key)
         if results:
@@ -85,7 +86,8 @@ def _earlier_scenarios(results_path: Path, bands_path: Path, meta: dict, key: st
     def identity(m: dict) -> tuple:
         m = json.loads(json.dumps(m))    # tuples as lists, as the file holds them
         protocol = {k: v for k, v in m.get("eval", {}).items() if k != "scenarios"}
-        run = tuple(m.get(k) for k in ("checkpoint", "preset", "method", "env_steps", "iteration", "num_envs"))
+        run = tuple(m.get(k) for k in ("checkpoint", "actor_sha256", "preset", "method", "env_steps", "iteration",
+                                       "num_envs"))
         return run, protocol
 
     if not results_path.exists():

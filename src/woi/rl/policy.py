@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, fields, is_dataclass, replace
 
@@ -28,6 +29,15 @@ class LoadedPolicy:
     def estimate_friction(self, obs: TensorDict) -> torch.Tensor | None:
         fn = getattr(self.actor, "estimate_friction", None)
         return fn(obs) if fn else None
+
+    def weights_sha256(self) -> str:
+        """A digest of the actor's weights: tells two checkpoints apart that share a path, method and
+        iteration (a retrained policy shipped under the same name)."""
+        digest = hashlib.sha256()
+        for name, value in sorted(self.actor.state_dict().items()):
+            digest.update(name.encode())
+            digest.update(value.detach().cpu().contiguous().numpy().tobytes())
+        return digest.hexdigest()
 
 
 def experiment_from_checkpoint(state: dict) -> Experiment:

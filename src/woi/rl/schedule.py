@@ -99,7 +99,15 @@ WOI_FROM_WO_VLM_CPU: tuple[Stage, ...] = (
           "ice stage: uniform mu in [0.1, 0.15], pushes up to 0.3 m/s, 500 iterations"),
 )
 
-SCHEDULES: dict[str, Schedule] = {"shipped_woi_cpu": Schedule("cpu", SHIPPED_WOI_CPU),
+# The recipe of src/woi/checkpoints/cpu_woi.pt since session 31 (TRAINING.md items 62-63): the cpu preset's
+# WoI from scratch through SHIPPED_WOI_CPU's stages on the preset's 2 PPO epochs, then WOI_FROM_WO_VLM_CPU's
+# general mix and ice stage: 6400 iterations = 39.3M env steps, ≈ 1.3 h here. The shipped one branched
+# its last 700 iterations off the 5700 (`--resume --reseed 1`), the best of three draws of them.
+WOI_CPU: tuple[Stage, ...] = (Stage(1050, (), "preset defaults: learns to stand"), *SHIPPED_WOI_CPU[1:],
+                              *WOI_FROM_WO_VLM_CPU)
+
+SCHEDULES: dict[str, Schedule] = {"woi_cpu": Schedule("cpu", WOI_CPU),
+                                  "shipped_woi_cpu": Schedule("cpu", SHIPPED_WOI_CPU),
                                   "shipped_dwl_cpu": Schedule("cpu", SHIPPED_DWL_CPU),
                                   "woi_from_wo_vlm_cpu": Schedule(
                                       "cpu", WOI_FROM_WO_VLM_CPU, starts_at=5650,
