@@ -256,12 +256,12 @@ def register(sub) -> None:
                         "(default 0: all cores; 1 when another process shares the cores, "
                         "with --set env.nthread=1 for its physics too)")
     p.add_argument("--schedule", default=None,
-                   help="replay a schedule of overrides by iteration (woi.rl.schedule), e.g. shipped_woi_cpu: "
-                        "the shipped ablations' (and the WoI policy's until session 21), for budget- and "
-                        "recipe-matched baselines and ablations; "
+                   help="replay a schedule of overrides by iteration (woi.rl.schedule), e.g. woi_cpu: the "
+                        "shipped WoI policy's, from scratch to 6400; shipped_woi_cpu: the shipped ablations' "
+                        "(to 5700), for budget- and recipe-matched baselines and ablations; "
                         "shipped_dwl_cpu: the DWL-style baseline's (with --method dwl); "
-                        "woi_from_wo_vlm_cpu: the shipped WoI policy's, continuing the shipped w/o VLM one "
-                        "after woi widen --add-mu-pred; "
+                        "woi_from_wo_vlm_cpu: woi_cpu's last 700 iterations, continuing a run of shipped_woi_cpu "
+                        "(--resume from its 5650 or 5700) or the shipped w/o VLM one after woi widen --add-mu-pred; "
                         "--set applies on top of every stage of the call")
     p.add_argument("--backend", choices=BACKENDS, default="mujoco_cpu",
                    help="physics: native MuJoCo on CPU threads, or MuJoCo Warp (on the GPU when there is one)")

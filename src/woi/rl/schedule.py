@@ -25,8 +25,7 @@ class Stage:
 
 # The recipe of every shipped ablation (cpu_wo_vlm.pt, ...) and of the WoI policy shipped until session 21
 # (TRAINING.md, sessions 1, 2, 7, 9 and 11), iteration for iteration: 5700 iterations × 256 envs × 24 steps
-# = 35.0M env steps (33.5M at the end of stage 8). Today's cpu_woi.pt continues the w/o VLM run of it
-# (WOI_FROM_WO_VLM_CPU below).
+# = 35.0M env steps (33.5M at the end of stage 8). Today's cpu_woi.pt is WOI_CPU below, these stages first.
 # Its PPO ran 5 epochs (the cpu preset's default until item 44); `--set train.ppo.num_learning_epochs=2`
 # trains the schedule on today's default.
 SHIPPED_WOI_CPU: tuple[Stage, ...] = (
@@ -83,7 +82,7 @@ class Schedule:
             raise ValueError(f"schedule stages must end at increasing iterations >= 1, got {ends}")
 
 
-# The lineage of src/woi/checkpoints/cpu_woi.pt since session 21 (TRAINING.md item 52): the shipped w/o VLM
+# The lineage of the WoI policy shipped from session 21 to 30 (TRAINING.md item 52): the shipped w/o VLM
 # ablation (cpu_wo_vlm.pt, its 5650 on SHIPPED_WOI_CPU) continued as WoI with the μ_pred input added
 # (`woi widen --add-mu-pred`), so its stages start at 5650: the general mix again, so that μ_pred varies
 # and is learned, then the ice stage for twice its first length. 6400 iterations = 39.3M env steps.
