@@ -127,6 +127,7 @@ class OracleConfig:
 class ObservationConfig:
     # L of the past-state-picture H_t and the estimator's window: 10 steps = 0.2 s at 50 Hz, a quarter of
     # a gait cycle; longer windows cost the CPU update linearly (measured) for no gain we could show yet.
+    # The cpu presets' WoI network takes a 5-step estimator window (woi.configs.presets.CPU_ESTIMATOR_WINDOW).
     history_length: int = 10
     estimator_history_length: int = 10
     gait_period_s: float = 0.8           # unitree_rl_gym
