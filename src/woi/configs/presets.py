@@ -8,10 +8,11 @@ Methods pick the policy architecture, its observations and its friction range (p
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field, replace
 
 from woi.assets.scene import CPU_SCENE, PAPER_SCENE, scene_config
-from woi.envs.config import EnvConfig
+from woi.envs.config import EnvConfig, ObservationConfig
 from woi.rl.config import ModelConfig, TrainConfig
 
 PRESETS = ("cpu", "cpu_waist", "paper")
@@ -29,9 +30,11 @@ METHODS = ("woi", "wo_vlm", "wo_estimator", "wo_both", "woi_1dcnn", "woi_lstm", 
 # CPU_BASE_NETWORK_OVERRIDES trains those.
 CPU_NETWORK = dict(latent_dim=16, estimator_hidden=16, hidden_dims=(128, 64, 32), critic_hidden_dims=(128, 64, 32))
 CPU_ESTIMATOR_WINDOW = 5
-CPU_BASE_NETWORK_OVERRIDES = ("env.observations.estimator_history_length=10", "train.model.latent_dim=32",
-                              "train.model.estimator_hidden=32", "train.model.hidden_dims=[256,128,64]",
-                              "train.model.critic_hidden_dims=[256,128,64]")
+# The base values of the fields CPU_NETWORK and CPU_ESTIMATOR_WINDOW change, as `--set` overrides (JSON values).
+CPU_BASE_NETWORK_OVERRIDES = (
+    f"env.observations.estimator_history_length={ObservationConfig().estimator_history_length}",
+    *(f"train.model.{name}={json.dumps(getattr(ModelConfig(), name), separators=(',', ':'))}" for name in CPU_NETWORK),
+)
 
 
 @dataclass
@@ -89,14 +92,15 @@ def _method_diff(method: str, env: EnvConfig, model: ModelConfig) -> tuple[EnvCo
 def experiment(preset: str = "cpu", method: str = "woi") -> Experiment:
     env = env_config(preset)
     train = TrainConfig()
-    if ROBOT_MODEL_VARIANT_OF.get(preset, preset) == "cpu":
+    cpu_family = ROBOT_MODEL_VARIANT_OF.get(preset, preset) == "cpu"
+    if cpu_family:
         # 2 PPO epochs, not rsl_rl's 5: over the whole 35M-step schedule the curves per env step match
         # and the ice checkpoints were no worse, at 1.33x the wall-clock speed (TRAINING.md item 44).
         train = replace(train, ppo=replace(train.ppo, num_learning_epochs=2))
     if preset == "paper":
         train = replace(train, model=replace(train.model, hidden_dims=(512, 256, 128)), max_iterations=30000)
     env, model = _method_diff(method, env, train.model)
-    if ROBOT_MODEL_VARIANT_OF.get(preset, preset) == "cpu" and model.actor == "woi":
+    if cpu_family and model.actor == "woi":
         env.observations = replace(env.observations, estimator_history_length=CPU_ESTIMATOR_WINDOW)
         model = replace(model, **CPU_NETWORK)
     return Experiment(preset, method, env, replace(train, model=model))
