@@ -391,3 +391,46 @@ def test_ppo_starts_each_update_from_the_rollouts_policy(tmp_path, method):
         trainer.learn(1)
         assert first_kl[0] < 1e-7, first_kl[:3]
         assert max(first_kl) > 1e-7          # and PPO's own steps do move it
+
+
+def test_shuffled_once_storage_yields_rsl_rls_minibatches(tmp_path):
+    """The storage's generator gathers the permuted rollout once; its minibatches must be rsl_rl's, in
+    rsl_rl's order, from the same random draw."""
+    from rsl_rl.storage import RolloutStorage
+
+    from woi.rl.ppo import ShuffledOnceStorage
+
+    trainer = Trainer(tiny(), tmp_path / "r", quiet=True)
+    storage = trainer.alg.storage
+    assert type(storage) is ShuffledOnceStorage
+    trainer.learn(1)                                 # a filled rollout stays in the buffers after the update
+    with torch.inference_mode():                     # distinct values in every field (inference-tensor buffers)
+        for name in ("values", "returns", "advantages", "actions_log_prob"):
+            getattr(storage, name).copy_(torch.randn_like(getattr(storage, name)))
+    batches = {}
+    for generator in (ShuffledOnceStorage.mini_batch_generator, RolloutStorage.mini_batch_generator):
+        torch.manual_seed(3)
+        batches[generator] = list(generator(storage, 4, 2))
+    ours, theirs = batches.values()
+    assert len(ours) == len(theirs) == 8
+    for a, b in zip(ours, theirs):
+        for key in b.observations.keys():
+            assert torch.equal(a.observations[key], b.observations[key]), key
+        for name in ("actions", "values", "advantages", "returns", "old_actions_log_prob"):
+            assert torch.equal(getattr(a, name), getattr(b, name)), name
+        assert all(torch.equal(p, q) for p, q in zip(a.old_distribution_params, b.old_distribution_params))
+    assert not torch.equal(ours[0].actions, ours[1].actions)   # distinct minibatches, not one repeated
+
+
+def test_adam_stays_fused_after_a_resume_from_an_unfused_checkpoint(tmp_path):
+    trainer = Trainer(tiny(), tmp_path / "r", quiet=True)
+    trainer.learn(1)
+    state = trainer.state_dict()
+    for key in ("optimizer_state_dict", "aux_optimizer_state_dict"):   # as saved before the fused kernel
+        for group in state["alg"][key]["param_groups"]:
+            group["fused"] = None
+    resumed = Trainer(tiny(), tmp_path / "r2", quiet=True)
+    resumed._resume(state)
+    for optimizer in (resumed.alg.optimizer, resumed.alg.aux_optimizer):
+        assert all(group["fused"] for group in optimizer.param_groups)
+    resumed.learn(1)

@@ -14,8 +14,47 @@ from __future__ import annotations
 
 import torch
 from rsl_rl.algorithms import PPO
+from rsl_rl.storage import RolloutStorage
 
 from woi.models.actor import CACHED_FEATURES
+
+
+class ShuffledOnceStorage(RolloutStorage):
+    """rsl_rl's rollout storage with a cheaper feed-forward minibatch generator.
+
+    rsl_rl draws one permutation per update and gathers every minibatch of every epoch from the rollout
+    through it. This gathers the permuted rollout once and yields slices of it: the same minibatches, in
+    the same order, from the same random draw, with one gather per update instead of one per epoch
+    (≈ 5 ms of the cpu preset's 2-epoch update; benchmarks/README.md, session 32)."""
+
+    def mini_batch_generator(self, num_mini_batches: int, num_epochs: int = 8):
+        if self.training_type != "rl":
+            return super().mini_batch_generator(num_mini_batches, num_epochs)
+        mini_batch_size = self.num_envs * self.num_transitions_per_env // num_mini_batches
+        indices = torch.randperm(num_mini_batches * mini_batch_size, requires_grad=False, device=self.device)
+        observations = self.observations.flatten(0, 1)[indices]
+        actions, values, returns, log_prob, advantages = (
+            t.flatten(0, 1)[indices]
+            for t in (self.actions, self.values, self.returns, self.actions_log_prob, self.advantages))
+        distribution_params = tuple(p.flatten(0, 1)[indices] for p in self.distribution_params)
+        for _ in range(num_epochs):
+            for i in range(num_mini_batches):
+                rows = slice(i * mini_batch_size, (i + 1) * mini_batch_size)   # views: PPO does not write into them
+                yield RolloutStorage.Batch(
+                    observations=observations[rows], actions=actions[rows], values=values[rows],
+                    advantages=advantages[rows], returns=returns[rows], old_actions_log_prob=log_prob[rows],
+                    old_distribution_params=tuple(p[rows] for p in distribution_params))
+
+
+def fused_adam(optimizer: torch.optim.Optimizer) -> torch.optim.Optimizer:
+    """`optimizer` with torch's fused Adam kernel where it is a plain Adam: the same update rule in one
+    kernel over all parameters instead of ≈ 10 ops per tensor (0.81 → 0.17 ms a step for the cpu actor
+    and critic's 31 tensors, 2 threads). Also set again after a load: a state dict saved by an unfused
+    optimizer carries `fused=None` in its parameter groups."""
+    if type(optimizer) is torch.optim.Adam:
+        for group in optimizer.param_groups:
+            group["fused"], group["foreach"] = True, None
+    return optimizer
 
 
 class AuxiliaryPPO(PPO):
@@ -24,8 +63,11 @@ class AuxiliaryPPO(PPO):
     def __init__(self, *args, aux_learning_rate: float = 1e-3, aux_epochs: int = 2,
                  aux_mini_batches: int = 4, **kwargs):
         super().__init__(*args, **kwargs)
+        if type(self.storage) is RolloutStorage and self.symmetry is None:   # symmetry rewrites its batches
+            self.storage.__class__ = ShuffledOnceStorage    # the same buffers, a cheaper generator
+        fused_adam(self.optimizer)
         params = self.actor.auxiliary_parameters() if hasattr(self.actor, "auxiliary_parameters") else []
-        self.aux_optimizer = torch.optim.Adam(params, lr=aux_learning_rate) if params else None
+        self.aux_optimizer = torch.optim.Adam(params, lr=aux_learning_rate, fused=True) if params else None
         self.aux_epochs = aux_epochs
         self.aux_mini_batches = aux_mini_batches
         self._acting_features: torch.Tensor | None = None   # (T, N, d), written by act
@@ -116,4 +158,7 @@ class AuxiliaryPPO(PPO):
         if self.aux_optimizer is not None and "aux_optimizer_state_dict" in loaded_dict:
             if load_cfg is None or load_cfg.get("optimizer"):
                 self.aux_optimizer.load_state_dict(loaded_dict["aux_optimizer_state_dict"])
+        fused_adam(self.optimizer)
+        if self.aux_optimizer is not None:
+            fused_adam(self.aux_optimizer)
         return result
