@@ -25,11 +25,13 @@ class ShuffledOnceStorage(RolloutStorage):
     rsl_rl draws one permutation per update and gathers every minibatch of every epoch from the rollout
     through it. This gathers the permuted rollout once and yields slices of it: the same minibatches, in
     the same order, from the same random draw, with one gather per update instead of one per epoch
-    (≈ 5 ms of the cpu preset's 2-epoch update; benchmarks/README.md, session 32)."""
+    (≈ 5 ms of the cpu preset's 2-epoch update; benchmarks/README.md, session 32). The price is one permuted
+    copy of the rollout held through the update, where rsl_rl holds one minibatch at a time."""
 
     def mini_batch_generator(self, num_mini_batches: int, num_epochs: int = 8):
-        if self.training_type != "rl":
-            return super().mini_batch_generator(num_mini_batches, num_epochs)
+        if self.training_type != "rl":      # distillation: rsl_rl's own checks and batches
+            yield from super().mini_batch_generator(num_mini_batches, num_epochs)
+            return
         mini_batch_size = self.num_envs * self.num_transitions_per_env // num_mini_batches
         indices = torch.randperm(num_mini_batches * mini_batch_size, requires_grad=False, device=self.device)
         observations = self.observations.flatten(0, 1)[indices]
