@@ -245,6 +245,30 @@ def test_schedule_stages_must_end_in_order():
         Schedule("cpu", (Stage(5), Stage(3)))
 
 
+def test_the_mixed_ice_recipe_is_woi_cpu_but_for_a_fifth_of_its_ice_stage_on_high_friction():
+    from woi.assets.scene import CPU_SCENE
+    from woi.envs.friction import sample_fields
+    from woi.rl.cli import apply_overrides
+    from woi.rl.schedule import get_schedule, overrides_at
+
+    shipped, mixed = get_schedule("woi_cpu").stages, get_schedule("woi_cpu_mixed_ice").stages
+    assert mixed[:-1] == shipped[:-1] and mixed[-1].until == shipped[-1].until
+    fields = {}
+    for name, stages in (("shipped", shipped), ("mixed", mixed)):
+        exp = experiment("cpu", "woi")
+        apply_overrides(exp, overrides_at(stages, stages[-1].until - 1)[1])
+        exp.env.friction.validate()
+        field, _ = sample_fields(4000, exp.env.friction, CPU_SCENE.tiles, torch.zeros(4000),
+                                 torch.Generator().manual_seed(0))
+        assert (field == field[:, :1]).all()                  # one μ per floor in both: no transitions
+        fields[name] = field[:, 0]
+    assert ((fields["shipped"] >= 0.1) & (fields["shipped"] <= 0.15)).all()
+    mu = fields["mixed"]
+    ice, high = (mu >= 0.1) & (mu <= 0.15), (mu >= 0.6) & (mu <= 1.0)
+    assert (ice | high).all()
+    assert abs(high.float().mean().item() - 0.2) < 0.03       # a fifth of the floors on high friction
+
+
 def test_a_cpu_schedule_carries_over_to_the_waist_preset_but_not_to_the_paper_preset():
     from woi.rl.schedule import get_schedule
     schedule = get_schedule("shipped_woi_cpu")

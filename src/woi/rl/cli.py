@@ -257,7 +257,8 @@ def register(sub) -> None:
                         "with --set env.nthread=1 for its physics too)")
     p.add_argument("--schedule", default=None,
                    help="replay a schedule of overrides by iteration (woi.rl.schedule), e.g. woi_cpu: the "
-                        "shipped WoI policy's, from scratch to 6400; shipped_woi_cpu: the shipped ablations' "
+                        "shipped WoI policy's, from scratch to 6400; woi_cpu_mixed_ice: the same with a fifth of "
+                        "its last stage on high friction, the surer retrain; shipped_woi_cpu: the shipped ablations' "
                         "(to 5700), for budget- and recipe-matched baselines and ablations; "
                         "shipped_dwl_cpu: the DWL-style baseline's (with --method dwl); "
                         "woi_from_wo_vlm_cpu: woi_cpu's last 700 iterations, continuing a run of shipped_woi_cpu "

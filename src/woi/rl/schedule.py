@@ -105,7 +105,20 @@ WOI_FROM_WO_VLM_CPU: tuple[Stage, ...] = (
 WOI_CPU: tuple[Stage, ...] = (Stage(1050, (), "preset defaults: learns to stand"), *SHIPPED_WOI_CPU[1:],
                               *WOI_FROM_WO_VLM_CPU)
 
+# WOI_CPU with its ice stage keeping a fifth of the episodes on high friction (TRAINING.md items 45, 65): four
+# fifths on uniform μ ∈ [0.1, 0.15] as before, one fifth on uniform μ ∈ [0.6, 1.0]. On ice alone two of three
+# fresh draws of the stage lost the walk on μ = 1.0 (22 and 31 % success, mean of its last 10 checkpoints); with
+# the high-μ fifth four of four kept it (87–98 %), and ice gained or held. Single checkpoints still dip, so a
+# retrain picks among the stage's (`woi select`). The recipe to retrain with; WOI_CPU stays the shipped policy's.
+MIXED_ICE_STAGE = Stage(WOI_CPU[-1].until, (
+    "env.friction.mu_range=[0.6,1.0]", "env.friction.distribution=uniform", "env.friction.p_uniform=1",
+    "env.friction.p_high_to_low=0", "env.friction.p_low_to_high=0", "env.friction.p_random_tiles=0",
+    "env.friction.p_ice=4.0", "env.friction.ice_range=[0.1,0.15]", "env.domain_rand.push_max_vel=0.3"),
+    "ice stage, a fifth on high friction: 4/5 uniform mu in [0.1, 0.15], 1/5 in [0.6, 1.0], pushes up to 0.3 m/s")
+WOI_CPU_MIXED_ICE: tuple[Stage, ...] = (*WOI_CPU[:-1], MIXED_ICE_STAGE)
+
 SCHEDULES: dict[str, Schedule] = {"woi_cpu": Schedule("cpu", WOI_CPU),
+                                  "woi_cpu_mixed_ice": Schedule("cpu", WOI_CPU_MIXED_ICE),
                                   "shipped_woi_cpu": Schedule("cpu", SHIPPED_WOI_CPU),
                                   "shipped_dwl_cpu": Schedule("cpu", SHIPPED_DWL_CPU),
                                   "woi_from_wo_vlm_cpu": Schedule(
