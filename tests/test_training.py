@@ -143,6 +143,11 @@ def test_periodic_walking_evaluation_keeps_the_best_checkpoint(tmp_path, monkeyp
     assert best["iteration"] == 1 + scores.index(max(scores))   # the first of equal scores is kept
     resumed = Trainer(exp, tmp_path / "r", resume=True, quiet=True)
     assert resumed.best_score == max(scores)
+    exp.train.eval_interval = 0                        # the evaluation leaves the training's random draws alone
+    plain = Trainer(exp, tmp_path / "plain", quiet=True)
+    plain.learn(2)
+    for a, b in zip(plain.alg.get_policy().parameters(), trainer.alg.get_policy().parameters(), strict=True):
+        assert torch.equal(a, b)
 
 
 @pytest.mark.parametrize("method", ["woi", "dwl"])

@@ -199,8 +199,11 @@ class Trainer:
         policy = LoadedPolicy(self.alg.get_policy(), self.exp, {"iteration": self.iteration,
                                                                   "env_steps": self.env_steps})
         self.alg.eval_mode()       # forward only: nothing of the policy changes
+        # Its own random draws too: the run trains the same with or without the periodic evaluation.
+        dev = torch.device(self.device)
+        cuda = [torch.cuda.current_device() if dev.index is None else dev.index] if dev.type == "cuda" else []
         try:
-            with torch.inference_mode(), torch_threads(1):
+            with torch.inference_mode(), torch_threads(1), torch.random.fork_rng(devices=cuda):
                 score, results = score_policy(policy, SelectionConfig(episodes=tc.eval_episodes),
                                               nthread=self.exp.env.nthread)   # the training's threads
         finally:
