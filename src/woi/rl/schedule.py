@@ -109,7 +109,8 @@ WOI_CPU: tuple[Stage, ...] = (Stage(1050, (), "preset defaults: learns to stand"
 # fifths on uniform μ ∈ [0.1, 0.15] as before, one fifth on uniform μ ∈ [0.6, 1.0]. On ice alone two of three
 # fresh draws of the stage lost the walk on μ = 1.0 (22 and 31 % success, mean of its last 10 checkpoints); with
 # the high-μ fifth four of four kept it (87–98 %), and ice gained or held. Single checkpoints still dip, so a
-# retrain picks among the stage's (`woi select`). The recipe to retrain with; WOI_CPU stays the shipped policy's.
+# retrain picks among the stage's (`woi select`); picked, ice is level with the ice-only stage's picks (≈ 85 % on
+# μ = 0.1) and every pick walks on μ = 1.0. The recipe to retrain with; WOI_CPU stays the shipped policy's.
 MIXED_ICE_STAGE = Stage(WOI_CPU[-1].until, (
     "env.friction.mu_range=[0.6,1.0]", "env.friction.distribution=uniform", "env.friction.p_uniform=1",
     "env.friction.p_high_to_low=0", "env.friction.p_low_to_high=0", "env.friction.p_random_tiles=0",
