@@ -111,10 +111,11 @@ WOI_CPU: tuple[Stage, ...] = (Stage(1050, (), "preset defaults: learns to stand"
 # the high-μ fifth four of four kept it (87–98 %), and ice gained or held. Single checkpoints still dip, so a
 # retrain picks among the stage's (`woi select`); picked, ice is level with the ice-only stage's picks (≈ 85 % on
 # μ = 0.1) and every pick walks on μ = 1.0. The recipe to retrain with; WOI_CPU stays the shipped policy's.
+# The ice stage's own overrides, then (later ones win) its floors split: the uniform type's range becomes the high
+# fifth and the ice type draws the four fifths.
 MIXED_ICE_STAGE = Stage(WOI_CPU[-1].until, (
-    "env.friction.mu_range=[0.6,1.0]", "env.friction.distribution=uniform", "env.friction.p_uniform=1",
-    "env.friction.p_high_to_low=0", "env.friction.p_low_to_high=0", "env.friction.p_random_tiles=0",
-    "env.friction.p_ice=4.0", "env.friction.ice_range=[0.1,0.15]", "env.domain_rand.push_max_vel=0.3"),
+    *WOI_CPU[-1].overrides, "env.friction.mu_range=[0.6,1.0]", "env.friction.distribution=uniform",
+    "env.friction.p_ice=4.0", "env.friction.ice_range=[0.1,0.15]"),
     "ice stage, a fifth on high friction: 4/5 uniform mu in [0.1, 0.15], 1/5 in [0.6, 1.0], pushes up to 0.3 m/s")
 WOI_CPU_MIXED_ICE: tuple[Stage, ...] = (*WOI_CPU[:-1], MIXED_ICE_STAGE)
 

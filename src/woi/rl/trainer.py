@@ -200,8 +200,7 @@ class Trainer:
                                                                   "env_steps": self.env_steps})
         self.alg.eval_mode()       # forward only: nothing of the policy changes
         # Its own random draws too: the run trains the same with or without the periodic evaluation.
-        dev = torch.device(self.device)
-        cuda = [torch.cuda.current_device() if dev.index is None else dev.index] if dev.type == "cuda" else []
+        cuda = [self.device] if torch.device(self.device).type == "cuda" else []   # "cuda": the current one
         try:
             with torch.inference_mode(), torch_threads(1), torch.random.fork_rng(devices=cuda):
                 score, results = score_policy(policy, SelectionConfig(episodes=tc.eval_episodes),
