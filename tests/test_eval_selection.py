@@ -9,7 +9,7 @@ import pytest
 
 from woi.eval.metrics import ScenarioResult
 from woi.eval.scenarios import ScenarioError
-from woi.eval.selection import SelectionConfig, checkpoints_of, selection_score
+from woi.eval.selection import SelectionConfig, checkpoints_of, selection_score, speed_summary
 
 
 def result(name, succ, surv):
@@ -27,6 +27,13 @@ def test_score_is_the_mean_of_success_and_survival_over_scenarios():
     assert selection_score(up) > selection_score(down)
     with pytest.raises(ValueError):
         selection_score({})
+
+
+def test_speed_summary_tells_a_walk_from_a_creep():
+    walk = result("mu=1.0", 100, 100)
+    assert speed_summary(walk) == "8.0s/5.0m"
+    creep = ScenarioResult(**{**walk.__dict__, "E_succ": 0.0, "T_trial": float("nan"), "mean_distance": 1.9})
+    assert speed_summary(creep) == "n/a/1.9m"
 
 
 def test_checkpoints_of_lists_a_runs_numbered_checkpoints_in_order(tmp_path):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,6 +51,13 @@ def score_policy(policy, cfg: SelectionConfig = SelectionConfig(), show_progress
                            nthread=nthread)
     results = {name: run.metrics.summarize(name) for name, run in runs.items()}
     return selection_score(results), results
+
+
+def speed_summary(result: ScenarioResult) -> str:
+    """T_trial and mean distance, e.g. "11.9s/7.9m": a checkpoint that stands or creeps (TRAINING.md
+    item 65) shows here even where it still survives."""
+    trial = "n/a" if math.isnan(result.T_trial) else f"{result.T_trial:.1f}s"
+    return f"{trial}/{result.mean_distance:.1f}m"
 
 
 def checkpoints_of(path: str | Path) -> list[Path]:
@@ -120,7 +128,8 @@ def _select(args: argparse.Namespace) -> int:
             by_method.setdefault(policy.exp.method, {}).setdefault(run, []).append(results)
             rows.append({"checkpoint": str(path), "iteration": policy.checkpoint.get("iteration"),
                          "env_steps": policy.checkpoint.get("env_steps"), "score": round(score, 2),
-                         **{f"{n} succ/surv": f"{r.E_succ:.0f}/{r.E_surv:.0f}" for n, r in results.items()}})
+                         **{f"{n} succ/surv": f"{r.E_succ:.0f}/{r.E_surv:.0f}" for n, r in results.items()},
+                         **{f"{n} T_trial/dist": speed_summary(r) for n, r in results.items()}})
             tqdm.write(" ".join(f"{k}={v}" for k, v in rows[-1].items()))
             bar.update()
         if len(paths) > 1:
