@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 
@@ -32,7 +33,7 @@ def test_score_is_the_mean_of_success_and_survival_over_scenarios():
 def test_speed_summary_tells_a_walk_from_a_creep():
     walk = result("mu=1.0", 100, 100)
     assert speed_summary(walk) == "8.0s/5.0m"
-    creep = ScenarioResult(**{**walk.__dict__, "E_succ": 0.0, "T_trial": float("nan"), "mean_distance": 1.9})
+    creep = dataclasses.replace(walk, E_succ=0.0, T_trial=float("nan"), mean_distance=1.9)
     assert speed_summary(creep) == "n/a/1.9m"
 
 
