@@ -311,3 +311,15 @@ def test_eval_tables_only_rewrites_the_tables_from_the_results_files(tmp_path):
         main(["eval", "--tables-only", "--out", str(tmp_path), "some.pt"])
     with pytest.raises(SystemExit, match="no results_"):
         main(["eval", "--tables-only", "--out", str(tmp_path / "empty")])
+
+
+def test_a_never_detecting_estimator_is_strict_json_and_reads_back_as_inf(tmp_path):
+    # T_detect = inf (no crossing detected) must not become the non-JSON token Infinity, nor a "not measured" null.
+    results = _results()
+    results["woi"]["1.0->0.1"].T_detect_median = math.inf
+    save_results(tmp_path / "r.json", results)
+    paths = write_table2(tmp_path, results, EvalThresholds())
+    for path in (tmp_path / "r.json", paths["json"]):
+        json.loads(path.read_text(), parse_constant=lambda token: pytest.fail(f"{path.name} holds {token}"))
+    back = load_results(tmp_path / "r.json")
+    assert back["woi"]["1.0->0.1"].T_detect_median == math.inf

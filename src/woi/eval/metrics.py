@@ -359,6 +359,14 @@ class EpisodeMetrics:
         return out
 
 
+def json_number(value):
+    """A value as strict JSON can hold it: NaN → None (not measured), ±inf → "inf" / "-inf" (e.g. T_detect of a
+    policy that never detects), anything else unchanged."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    return value
+
+
 @dataclass
 class ScenarioResult:
     """The paper's metrics for one method on one scenario; rates in percent, times in seconds."""
@@ -391,9 +399,10 @@ class ScenarioResult:
         return self.n_episodes
 
     def to_dict(self) -> dict:
-        """JSON-ready: NaN becomes None; a field that was not measured (None) is left out."""
+        """JSON-ready: NaN becomes None, ±inf the strings "inf" / "-inf" (JSON has neither); a field that was
+        not measured (None) is left out."""
         out = {k: v for k, v in asdict(self).items() if v is not None}
-        return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in out.items()}
+        return {k: json_number(v) for k, v in out.items()}
 
     @classmethod
     def from_dict(cls, data: dict) -> ScenarioResult:
@@ -401,7 +410,8 @@ class ScenarioResult:
         unknown = set(data) - names
         if unknown:
             raise ValueError(f"ScenarioResult.from_dict: unknown keys {sorted(unknown)}")
-        return cls(**{k: (math.nan if v is None else v) for k, v in data.items()})
+        return cls(**{k: (math.nan if v is None else float(v) if v in ("inf", "-inf") else v)
+                      for k, v in data.items()})
 
 
 def episode_metrics(batch: EpisodeBatch, thresholds: EvalThresholds) -> EpisodeMetrics:

@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from woi.eval.config import EvalThresholds
-from woi.eval.metrics import ScenarioResult
+from woi.eval.metrics import ScenarioResult, json_number
 from woi.eval.paper_numbers import (
     METRICS,
     TABLE3_SCENARIOS,
@@ -71,12 +71,6 @@ def _fmt(value: float | None, decimals: int) -> str:
 def _cell(ours: float | None, paper: float | None, decimals: int) -> str:
     text = _fmt(ours, decimals)
     return text if paper is None else f"{text} (paper {paper:.{decimals}f})"
-
-
-def _json_safe(value):
-    if isinstance(value, float) and math.isnan(value):
-        return None
-    return value
 
 
 def scenario_order(results: Results) -> list[str]:
@@ -240,7 +234,7 @@ def write_table(
         "thresholds": thresholds.to_dict(),
         "thresholds_text": thresholds.describe(),
         "metadata": dict(metadata or {}),
-        "rows": [{k: _json_safe(v) for k, v in row.items()} for row in rows],
+        "rows": [{k: json_number(v) for k, v in row.items()} for row in rows],
     }
     paths["json"].write_text(json.dumps(payload, indent=2) + "\n")
     return paths
