@@ -126,6 +126,29 @@ MIXED_ICE_STAGE = Stage(WOI_CPU[-1].until, (
     "ice stage, a fifth on high friction: 4/5 uniform mu in [0.1, 0.15], 1/5 in [0.6, 1.0], pushes up to 0.3 m/s")
 WOI_CPU_MIXED_ICE: tuple[Stage, ...] = (*WOI_CPU[:-1], MIXED_ICE_STAGE)
 
+# A friction-aware recipe: what the fine-tunes of docs/training/estimator.md showed, built in from the start.
+# The estimator reads 25 steps (0.5 s, more than a stride; 5 steps let it learn the range but shrink it toward the
+# middle), the gait clock is paid enough to be followed (contact ×5.6: 0.42 s stances on high friction from
+# scratch, where the preset's weight taps at 0.12 s), the speed target is capped by μ_contact once the walk is
+# there (so slow on ice is no loss) with sharper, stronger tracking (the fine-tunes' speed), and no stage is on
+# one friction: the last keeps the general mix with an ice third, so μ_est and μ_pred stay informative.
+AWARE_CPU: tuple[Stage, ...] = (
+    Stage(1050, ("env.observations.estimator_history_length=25", "env.rewards.scales.contact=1.0"),
+          "preset defaults, 25-step estimator window, gait clock x5.6: learns to stand"),
+    *SHIPPED_WOI_CPU[1:4],
+    Stage(4050, ("env.rewards.scales.termination=-100", "train.eval_interval=300",
+                 "env.rewards.safe_speed_per_mu=5.0", "env.rewards.tracking_sigma=0.25",
+                 "env.rewards.scales.tracking_lin_vel=2.0"),
+          "fall penalty; speed target capped at 5 x mu (0.5 m/s on ice), sharper and stronger tracking"),
+    Stage(4700, ("train.ppo.entropy_coef=0.002",), "less action noise"),
+    *SHIPPED_WOI_CPU[6:8],
+    Stage(6400, ("env.friction.mu_range=[0.1,1.0]", "env.friction.distribution=uniform", "env.friction.p_uniform=0.4",
+                 "env.friction.p_high_to_low=0.25", "env.friction.p_low_to_high=0.15",
+                 "env.friction.p_random_tiles=0.2", "env.friction.p_ice=0.5", "env.friction.ice_range=[0.1,0.15]",
+                 "env.friction.curriculum_steps=0", "env.domain_rand.push_max_vel=0.5"),
+          "the general mix (uniform mu in [0.1, 1.0], transitions both ways) with an ice third, 0.5 m/s pushes"),
+)
+
 # The shipped ablations were trained on the base network sizes (Table 3's); the cpu preset's WoI network is
 # smaller since, so their recipe sets the base sizes back in its first stage (no-ops for the baselines' MLPs).
 SHIPPED_CPU_ABLATIONS: tuple[Stage, ...] = (
@@ -161,6 +184,10 @@ SCHEDULES: dict[str, Schedule] = {
     "cpu_woi_mixed_ice": Schedule(
         "cpu", WOI_CPU_MIXED_ICE,
         "shipped_cpu_woi with a fifth of its ice stage on high friction: the surer recipe to retrain with"),
+    "cpu_woi_aware": Schedule(
+        "cpu", AWARE_CPU,
+        "a friction-aware WoI from scratch: 25-step estimator, gait clock, mu-capped speed, no single-friction "
+        "stage (to 6400)"),
     "cpu_woi_from_wo_vlm": Schedule(
         "cpu", WOI_FROM_WO_VLM_CPU,
         "shipped_cpu_woi's last 700 iterations, continuing a w/o VLM run (woi widen --add-mu-pred) or a "
