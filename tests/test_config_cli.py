@@ -230,9 +230,9 @@ def test_a_stage_config_is_kept_and_a_resume_with_another_config_gets_a_new_file
 
 
 def test_schedules_are_named_for_what_they_are_and_old_names_still_work(capsys):
-    from woi.rl.schedule import RENAMED, SCHEDULES, SHIPPED_WOI_CPU, canonical_name, get_schedule
+    from woi.rl.schedule import RENAMED, SCHEDULES, SHIPPED_WOI_CPU, get_schedule, schedule_name_today
     for old, new in RENAMED.items():
-        assert get_schedule(old) is SCHEDULES[new] and canonical_name(old) == new
+        assert get_schedule(old) is SCHEDULES[new] and schedule_name_today(old) == new
         assert f"schedule {old!r} is now called {new!r}" in capsys.readouterr().err
     retired = get_schedule("shipped_woi_cpu")            # a run dir following it resumes on its own stages
     assert retired.stages == SHIPPED_WOI_CPU and "shipped_cpu_ablations" in capsys.readouterr().err

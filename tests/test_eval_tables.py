@@ -320,6 +320,8 @@ def test_a_never_detecting_estimator_is_strict_json_and_reads_back_as_inf(tmp_pa
     save_results(tmp_path / "r.json", results)
     paths = write_table2(tmp_path, results, EvalThresholds())
     for path in (tmp_path / "r.json", paths["json"]):
-        json.loads(path.read_text(), parse_constant=lambda token: pytest.fail(f"{path.name} holds {token}"))
+        tokens: list[str] = []
+        json.loads(path.read_text(), parse_constant=tokens.append)
+        assert not tokens, f"{path.name} holds {tokens}"
     back = load_results(tmp_path / "r.json")
     assert back["woi"]["1.0->0.1"].T_detect_median == math.inf

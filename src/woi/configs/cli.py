@@ -71,8 +71,8 @@ def _show(args: argparse.Namespace) -> int:
 def _schedules(args: argparse.Namespace) -> int:
     from woi.rl.schedule import RENAMED, RETIRED, SCHEDULES, describe  # noqa: PLC0415
     if args.name:
-        from woi.rl.schedule import canonical_name, get_schedule  # noqa: PLC0415
-        print(describe(canonical_name(args.name), get_schedule(args.name)))
+        from woi.rl.schedule import get_schedule, schedule_name_today  # noqa: PLC0415
+        print(describe(schedule_name_today(args.name), get_schedule(args.name)))
         return 0
     print("\n\n".join(describe(name, schedule) for name, schedule in SCHEDULES.items()))
     print("\nold names: " + ", ".join(f"{old} -> {new}" for old, new in RENAMED.items())

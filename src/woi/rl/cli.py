@@ -219,7 +219,7 @@ def _train(namespace: argparse.Namespace) -> int:
     import time  # noqa: PLC0415
 
     from woi.eval.selection import PeriodicSelection  # noqa: PLC0415 — the command hands training its judge
-    from woi.rl.schedule import Stage, canonical_name, overrides_at  # noqa: PLC0415
+    from woi.rl.schedule import Stage, overrides_at, schedule_name_today  # noqa: PLC0415
     from woi.rl.trainer import Trainer  # noqa: PLC0415 — keeps `woi --help` fast
 
     args, given = parse_train_args(list(namespace.argv))
@@ -230,13 +230,13 @@ def _train(namespace: argparse.Namespace) -> int:
         raise SystemExit(f"--resume: no checkpoint at {latest} (start the run without --resume, or give its --run-dir)")
     if not args.resume and latest.exists():
         raise SystemExit(f"{run_dir} already holds a run; pass --resume to continue it or choose --run-dir")
-    name = canonical_name(args.schedule) if args.schedule else None
+    name = schedule_name_today(args.schedule) if args.schedule else None
     marker = run_dir / SCHEDULE_MARKER
     followed = json.loads(marker.read_text())["schedule"] if args.resume and marker.exists() else None
-    if followed is not None and canonical_name(followed) != name:
+    if followed is not None and schedule_name_today(followed) != name:
         # A schedule run resumed without it would train past the schedule's end with its last settings.
         raise SystemExit(f"{run_dir} follows schedule {followed!r}: "
-                         f"resume it with --schedule {canonical_name(followed)}")
+                         f"resume it with --schedule {schedule_name_today(followed)}")
     schedule = _checked_schedule(args) if args.schedule else None
     deadline = time.time() + args.time_limit * 60 if args.time_limit else None
     if args.reseed is not None and not args.resume:

@@ -209,7 +209,7 @@ RETIRED = {"shipped_woi_cpu": (
     "recipe, with their base network, is shipped_cpu_ablations")}
 
 
-def canonical_name(name: str) -> str:
+def schedule_name_today(name: str) -> str:
     """The schedule's name today (an old name's new one)."""
     return RENAMED.get(name, name)
 
