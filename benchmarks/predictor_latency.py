@@ -2,7 +2,8 @@
 
   python benchmarks/predictor_latency.py [--repeats 20] [--out latency.json] [--qwen-7b PATH_OR_ID]
 
-Measures, in the same run: the shipped `cnn` on CPU at batch 1; the tiny randomly initialised
+Measures, in the same run: the shipped `cnn` and `backbone` (frozen EfficientNet-Lite0 + head) on CPU
+at batch 1; the tiny randomly initialised
 Qwen2.5-VL + LoRA config (real architecture classes, few layers) at batch 1; and a reference, a
 plain torch float32 matmul of fixed size (512×512 @ 512×512) on the same CPU threads, so numbers
 from different machines can be compared as ratios. Each latency is also given as a fraction of
@@ -69,6 +70,16 @@ def main() -> None:
 
     cnn = make_predictor("cnn")
     out["cnn_cpu_batch1"] = _with_ratios(_time(lambda: cnn.predict(image), args.repeats), ref_s)
+
+    from woi.perception.efficientnet_lite import BackboneWeightsMissing
+
+    try:
+        bbp = make_predictor("backbone")
+    except BackboneWeightsMissing as err:
+        out["backbone_cpu_batch1"] = f"not measured: {err}"
+    else:
+        out["backbone_cpu_batch1"] = _with_ratios(_time(lambda: bbp.predict_dist(image), args.repeats), ref_s)
+        out["backbone_cpu_batch1"]["config"] = {"image_size": bbp.cfg.image_size, "flip_average": bbp.cfg.flip_average}
 
     from woi.perception.qwen_lora import QwenLoraConfig, QwenLoraPredictor
     from woi.perception.qwen_tiny import TinyQwenConfig, build_tiny_qwen

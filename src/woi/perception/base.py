@@ -5,7 +5,7 @@ Every backend maps a batch of egocentric RGB images (uint8 N×H×W×3) to μ ∈
 same numbers. `predict_dist` adds an uncertainty per image, the scale b of a Laplace distribution of
 the error around μ (NaN for a backend that has none), and `conservative_mu` turns (μ, b) into a low
 quantile: the μ to act on when the predictor is unsure. Backends register a factory under a name
-(`cnn`, `qwen_lora`, `oracle`); the factories import their heavy dependencies lazily, so
+(`cnn`, `backbone`, `qwen_lora`, `oracle`); the factories import their heavy dependencies lazily, so
 `import woi.perception` stays cheap.
 """
 
@@ -84,6 +84,7 @@ _REGISTRY: dict[str, Callable[..., FrictionPredictor]] = {}
 # Backends that register themselves on import; imported only when asked for by name.
 _LAZY = {
     "cnn": "woi.perception.cnn",
+    "backbone": "woi.perception.backbone",
     "qwen_lora": "woi.perception.qwen_lora",
     "oracle": "woi.perception.oracle",
 }

@@ -43,6 +43,10 @@ def _train(args) -> int:
     m = read_manifest(args.manifest)
     log = _log_to(args.log)
     out = Path(args.out) if args.out else RUNS / f"predictor_{args.backend}"
+    if args.backend == "backbone":
+        print("error: the backbone head is fitted by scripts/loso_backbone.py --final (frozen features, no "
+              "training loop here)", file=sys.stderr)
+        return 2
     if args.backend == "cnn":
         from woi.perception.cnn import CNNConfig, CNNTrainConfig, train_cnn
 
@@ -72,6 +76,13 @@ def _make(args):
 
     if args.backend == "cnn":
         return make_predictor("cnn", checkpoint=args.checkpoint)
+    if args.backend == "backbone":
+        from woi.perception.efficientnet_lite import BackboneWeightsMissing
+
+        try:
+            return make_predictor("backbone", checkpoint=args.checkpoint)
+        except BackboneWeightsMissing as err:
+            raise ValueError(str(err)) from err
     if args.backend == "qwen_lora":
         from woi.perception.qwen_lora import QwenLoraConfig
 
@@ -147,19 +158,19 @@ def _fit_noise(args) -> int:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("predictor", help="train / evaluate friction predictors (cnn, qwen_lora)")
+    p = subparsers.add_parser("predictor", help="train / evaluate friction predictors (cnn, backbone, qwen_lora)")
     sub = p.add_subparsers(dest="predictor_command", metavar="ACTION")
 
     def common(q, need_ckpt=True, manifest_required=True):
-        q.add_argument("--backend", choices=("cnn", "qwen_lora"), default="cnn")
+        q.add_argument("--backend", choices=("cnn", "backbone", "qwen_lora"), default="cnn")
         if manifest_required:
             q.add_argument("--manifest", required=True, help="dataset manifest (.jsonl or .csv)")
         q.add_argument("--model", default="Qwen/Qwen2.5-VL-7B-Instruct", help="qwen_lora base model id or path")
         q.add_argument("--local-files-only", action="store_true", help="qwen_lora: never download")
         if need_ckpt:
             q.add_argument("--checkpoint",
-                           help="cnn checkpoint folder (default: the shipped cnn) / qwen_lora adapter folder "
-                                "(required: none ships)")
+                           help="cnn / backbone checkpoint folder (default: the shipped one) / qwen_lora adapter "
+                                "folder (required: none ships)")
 
     t = sub.add_parser("train", help="train a predictor on a manifest's train split (val for selection)")
     common(t, need_ckpt=False)
