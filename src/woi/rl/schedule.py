@@ -129,17 +129,22 @@ WOI_CPU_MIXED_ICE: tuple[Stage, ...] = (*WOI_CPU[:-1], MIXED_ICE_STAGE)
 # A friction-aware recipe: what the fine-tunes of docs/training/estimator.md showed, built in from the start.
 # The estimator reads 25 steps (0.5 s, more than a stride; 5 steps let it learn the range but shrink it toward the
 # middle), the gait clock is paid enough to be followed (contact ×5.6: 0.42 s stances on high friction from
-# scratch, where the preset's weight taps at 0.12 s), the speed target is capped by μ_contact once the walk is
-# there (so slow on ice is no loss) with sharper, stronger tracking (the fine-tunes' speed), and no stage is on
+# scratch, where the preset's weight taps at 0.12 s), tracking is sharp and strong (the fine-tunes' speed), the
+# speed target is capped by μ_contact once the walk is there (so slow on ice is no loss), and no stage is on
 # one friction: the last keeps the general mix with an ice third, so μ_est and μ_pred stay informative.
 AWARE_CPU: tuple[Stage, ...] = (
     Stage(1050, ("env.observations.estimator_history_length=25", "env.rewards.scales.contact=1.0"),
           "preset defaults, 25-step estimator window, gait clock x5.6: learns to stand"),
-    *SHIPPED_WOI_CPU[1:4],
+    # With the clock at ×5.6 the run stepped in place from here on, under the shipped recipe's wide tracking (σ 0.5)
+    # and under sharp, strong tracking alike (0.1–0.8 m per episode at 1100–1900, where the shipped run walked
+    # 2.7 m at 1800): the clock at half that weight once standing is learnt, and tracking sharp and strong.
+    Stage(1825, ("env.rewards.scales.contact=0.5", "env.rewards.tracking_sigma=0.25",
+                 "env.rewards.scales.tracking_lin_vel=2.0", "env.friction.curriculum_steps=120000"),
+          "gait clock x2.8, sharp, strong velocity tracking; slower curriculum"),
+    *SHIPPED_WOI_CPU[2:4],
     Stage(4050, ("env.rewards.scales.termination=-100", "train.eval_interval=300",
-                 "env.rewards.safe_speed_per_mu=5.0", "env.rewards.tracking_sigma=0.25",
-                 "env.rewards.scales.tracking_lin_vel=2.0"),
-          "fall penalty; speed target capped at 5 x mu (0.5 m/s on ice), sharper and stronger tracking"),
+                 "env.rewards.safe_speed_per_mu=5.0"),
+          "fall penalty; speed target capped at 5 x mu (0.5 m/s on ice)"),
     Stage(4700, ("train.ppo.entropy_coef=0.002",), "less action noise"),
     *SHIPPED_WOI_CPU[6:8],
     Stage(6400, ("env.friction.mu_range=[0.1,1.0]", "env.friction.distribution=uniform", "env.friction.p_uniform=0.4",
