@@ -22,6 +22,7 @@ RESULTS = ROOT / "results" / "episodes_1000"
 # The shipped policy's friction-awareness and gait figures (mean μ_est, median stance, forward speed), written by
 # `woi eval --episodes 100 --num-envs 100 --scenarios uniform "1.0->0.1" --out results/friction_awareness`.
 AWARENESS = ROOT / "results" / "friction_awareness"
+LOSO_BACKBONE = ROOT / "data" / "real_photos" / "loso_backbone.json"   # scripts/loso_backbone.py
 README = ROOT / "README.md"
 BLOCKS = ("results", "limitations")   # <!-- NAME:begin --> … <!-- NAME:end --> in README.md
 
@@ -101,6 +102,8 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
     mus = [float(name[3:]) for name in aware]
     est = [r["mu_est_mean"] for r in aware.values()]
     stance = [r["T_stance_median"] for r in aware.values()]
+    loso = json.loads(LOSO_BACKBONE.read_text())
+    held_out = [fold["result"]["mae"] for fold in loso["folds"]]
     return "\n".join((
         f"- **Ice is below the paper**: {ice['E_succ']:.1f} / {step['E_succ']:.1f} % success on μ = 0.1 / 1.0 → 0.1 "
         f"against {ice['E_succ_paper']:g} / {step['E_succ_paper']:g} %, and a retrain is less sure: its last stage is "
@@ -112,8 +115,10 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
         f"{min(trials):.1f}–{max(trials):.1f} s against {woi['mu=1.0']['T_trial_paper_table1']:g} s), median stance "
         f"{min(stance):.2f}–{max(stance):.2f} s, E_slip {min(slips):.0f}–{max(slips):.0f} % against "
         f"{min(paper_slips):g}–{max(paper_slips):g} %.",
-        "- **The light predictor is not yet a real-world sensor**: real photos cover 7 of the 10 surfaces, and on "
-        "photo sources it never trained on it misses every target ([leave-one-source-out results]"
+        "- **The light predictors are not yet real-world sensors**: real photos cover 7 of the 10 surfaces, and on "
+        "photo sources they never trained on both miss every target; the better, a frozen ImageNet backbone "
+        f"(`--backend backbone`), reads them with MAE {min(held_out):.2f}–{max(held_out):.2f} (pooled "
+        f"{loso['pooled_held_out_mae']:.2f}) against a target of 0.12 ([leave-one-source-out results]"
         "(data/real_photos/loso_results.md)); where unsure, the 1 Hz service passes a conservative μ.",
         "- **Legs only**: arms and waist locked; the 29-DoF `paper` preset needs a GPU and has not run on one.",
         "- **Not run on hardware**: the robot bridge is tested against a fake G1 over loopback DDS, Qwen2.5-VL-7B only "
