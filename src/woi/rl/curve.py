@@ -27,6 +27,8 @@ PANELS = (
     ("Curriculum/mu_low", "lowest μ in the draw"),
     ("steps_per_s", "env steps / s"),
 )
+# Panels on a log scale: the first iterations' MSE is ~50x the rest, and on a linear axis it flattens what follows.
+LOG_PANELS = frozenset({"auxiliary loss (estimator / world-model MSE)"})
 X_AXES = {"env_steps": ("env steps (M)", lambda r: r["env_steps"] / 1e6),
           "hours": ("wall-clock hours", lambda r: r["wall_seconds"] / 3600)}
 # What a CSV curve keeps: the axes and every panel's columns (what `woi curves` plots and `--at` averages).
@@ -175,6 +177,8 @@ def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "en
     for ax, (_, label) in zip(axes, PANELS):
         ax.set_title(label, fontsize=10)
         ax.set_xlabel(x_label)
+        if label in LOG_PANELS and ax.has_data():
+            ax.set_yscale("log")
         ax.grid(alpha=0.3)
     if len(histories) > 1:
         axes[0].legend(fontsize=8)
