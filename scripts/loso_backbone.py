@@ -29,7 +29,7 @@ from woi.data.manifest import read_manifest
 from woi.data.surfaces import SURFACES
 from woi.perception.backbone import MIN_SCALE, BackboneConfig, HeadTrainConfig, extract_features, fit_head, save_head
 from woi.perception.efficientnet_lite import WEIGHTS_SHA256, load_pretrained
-from woi.perception.evaluate import metrics
+from woi.perception.evaluate import LOSO_HEADER, loso_row, metrics
 
 SURFACE_MU = {s.name: s.mu for s in SURFACES}
 UNSURE_SCALE = 0.1  # ServiceConfig.unsure_scale: above this b the service publishes the low quantile
@@ -91,29 +91,7 @@ def summary(res) -> dict:
 
 
 def report_md(recs: list[dict]) -> str:
-    lines = ["| held-out source | n | MAE | Spearman ρ | per-surface MAE | slippery read ≤ 0.35 (raw / 10 % quantile "
-             "/ service) | grippy read low by (raw / quantile / service) | unsure | synthetic test MAE |",
-             "|---|---|---|---|---|---|---|---|---|"]
-
-    def pct(d, k):
-        v = d.get(k) if d else None
-        return "–" if v is None or np.isnan(v) else f"{100 * v:.0f} %"
-
-    def num(d, k):
-        v = d.get(k) if d else None
-        return "–" if v is None or np.isnan(v) else f"{v:.3f}"
-
-    for r in recs:
-        h = r["result"]
-        per = ", ".join(f"{k} {v['mae']:.3f}" for k, v in h["per_surface"].items())
-        s, c, v = h["safety"], h.get("conservative_safety", {}), h.get("service_safety", {})
-        rho = "–" if np.isnan(h["spearman"]) else f"{h['spearman']:.2f}"
-        lines.append(f"| {r['fold']} | {h['n']} | {h['mae']:.3f} | {rho} | {per} | "
-                     f"{pct(s, 'slippery_safe_frac')} / {pct(c, 'slippery_safe_frac')} / {pct(v, 'slippery_safe_frac')}"
-                     f" | {num(s, 'grippy_mean_shortfall')} / {num(c, 'grippy_mean_shortfall')} / "
-                     f"{num(v, 'grippy_mean_shortfall')} | {100 * h['unsure_frac']:.0f} % | "
-                     f"{r['synth_test']['mae']:.4f} |")
-    return "\n".join(lines) + "\n"
+    return "\n".join([LOSO_HEADER, *(loso_row(r["fold"], r["result"], r["synth_test"]["mae"]) for r in recs)]) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -36,7 +36,7 @@ from woi.perception.cnn import (
     save_checkpoint,
     train_cnn,
 )
-from woi.perception.evaluate import metrics
+from woi.perception.evaluate import LOSO_HEADER, loso_row, metrics
 
 
 class Loaded:
@@ -132,27 +132,8 @@ def fold(name, real: Loaded, syn_train: Loaded, syn_test: Loaded, holdout, out: 
 
 
 def report_md(recs: list[dict], baseline: dict | None) -> str:
-    lines = ["| held-out source | n | MAE | ρ | per-surface MAE | slippery read ≤ 0.35 (raw / low quantile / "
-             "service) | grippy read low by (raw / low quantile / service) | unsure | synthetic test MAE |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for r in recs:
-        if "held_out_result" not in r:
-            continue
-        h = r["held_out_result"]
-        per = ", ".join(f"{k} {v['mae']:.3f}" for k, v in h["per_surface"].items())
-        s, c, v = h["safety"], h.get("conservative_safety", {}), h.get("service_safety", {})
-
-        def pct(d, k):
-            return "–" if not d or d.get(k) is None or np.isnan(d.get(k, np.nan)) else f"{100 * d[k]:.0f} %"
-
-        def num(d, k):
-            return "–" if not d or np.isnan(d.get(k, np.nan)) else f"{d[k]:.3f}"
-
-        lines.append(f"| {r['fold']} | {h['n']} | {h['mae']:.3f} | {h['spearman']:.2f} | {per} | "
-                     f"{pct(s, 'slippery_safe_frac')} / {pct(c, 'slippery_safe_frac')} / "
-                     f"{pct(v, 'slippery_safe_frac')} | {num(s, 'grippy_mean_shortfall')} / "
-                     f"{num(c, 'grippy_mean_shortfall')} / {num(v, 'grippy_mean_shortfall')} | "
-                     f"{pct(v, 'unsure_frac')} | {r['synth_test']['mae']:.4f} |")
+    lines = [LOSO_HEADER, *(loso_row(r["fold"], r["held_out_result"], r["synth_test"]["mae"])
+                            for r in recs if "held_out_result" in r)]
     if baseline:
         lines += ["", "Shipped predictor before this work, on the same images: " + ", ".join(
             f"{k} MAE {v['mae']:.3f} ρ {v['spearman']:.2f}" for k, v in baseline.items())]

@@ -124,3 +124,17 @@ def test_metrics_score_spearman_sources_and_the_service_mu():
     assert res.service_safety["slippery_safe_frac"] == 1.0 and res.service_safety["unsure_frac"] == pytest.approx(2 / 6)
     assert res.service_safety["grippy_mean_shortfall"] > res.safety["grippy_mean_shortfall"]
     assert {"mu_service", "scale"} <= set(res.predictions()[0])
+
+
+def test_loso_row_reports_a_held_out_source_and_marks_what_it_lacks():
+    from woi.perception.evaluate import LOSO_HEADER, loso_row, metrics  # noqa: PLC0415
+
+    true = np.array([0.1, 0.1, 0.9, 0.9])
+    surface = ["icy", "icy", "wooden_floor", "wooden_floor"]
+    held_out = metrics(np.array([0.2, 0.5, 0.8, 0.6]), true, surface).to_dict()
+    row = loso_row("some_source", held_out, 0.0123)
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert len(cells) == LOSO_HEADER.splitlines()[1].count("---")
+    assert cells[:3] == ["some_source", "4", f"{held_out['mae']:.3f}"]
+    assert "icy 0.250" in cells[4] and cells[5].startswith("50 %")   # one of the two ice photos read <= 0.35
+    assert cells[7] == "–" and cells[8] == "0.0123"                  # no uncertainty measured: no unsure share

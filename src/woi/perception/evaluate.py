@@ -170,6 +170,30 @@ def metrics(pred: np.ndarray, true: np.ndarray, surface: list[str], source: list
     return res
 
 
+LOSO_HEADER = ("| held-out source | n | MAE | Spearman ρ | per-surface MAE | slippery read ≤ 0.35 (raw / low quantile "
+               "/ service) | grippy read low by (raw / low quantile / service) | unsure | synthetic test MAE |\n"
+               "|---|---|---|---|---|---|---|---|---|")
+
+
+def loso_row(fold: str, held_out: dict, synth_test_mae: float) -> str:
+    """One leave-one-source-out fold as a markdown row: `held_out` is `metrics(...)` on the held-out source with
+    the safety figures of the raw, conservative and service readings."""
+    def pct(value):
+        return "–" if value is None or np.isnan(value) else f"{100 * value:.0f} %"
+
+    def num(value):
+        return "–" if value is None or np.isnan(value) else f"{value:.3f}"
+
+    readings = [held_out.get(k) or {} for k in ("safety", "conservative_safety", "service_safety")]
+    safe = " / ".join(pct(r.get("slippery_safe_frac")) for r in readings)
+    low = " / ".join(num(r.get("grippy_mean_shortfall")) for r in readings)
+    unsure = held_out.get("unsure_frac", readings[2].get("unsure_frac"))
+    rho = held_out["spearman"]
+    per = ", ".join(f"{k} {v['mae']:.3f}" for k, v in held_out["per_surface"].items())
+    return (f"| {fold} | {held_out['n']} | {held_out['mae']:.3f} | {'–' if np.isnan(rho) else f'{rho:.2f}'} | {per} | "
+            f"{safe} | {low} | {pct(unsure)} | {synth_test_mae:.4f} |")
+
+
 def select_rows(manifest, split: str):
     """The rows a split names: train / val / test, all, or auto (test if the manifest has one, else
     all: a photo set built with --no-split is scored whole)."""
