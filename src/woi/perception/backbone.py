@@ -26,7 +26,7 @@ from torch import nn
 
 from woi.perception.base import FrictionPredictor, register
 from woi.perception.efficientnet_lite import EfficientNetLite0, load_pretrained
-from woi.utils.safe_load import UnreadableData, load_data_only
+from woi.utils.safe_load import load_model_folder
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "predictor_backbone"
 # Which blocks' outputs give the mid-level statistics: the last block of stage 5 and of stage 6.
@@ -165,18 +165,9 @@ def save_head(head: SurfaceHead, names: list[str], cfg: BackboneConfig, path: st
 
 
 def load_head(path: str | Path = DEFAULT_CHECKPOINT) -> tuple[SurfaceHead, list[str], BackboneConfig]:
-    path = Path(path)
-    cfg_file, weights = path / "config.json", path / "head.pt"
-    for f in (cfg_file, weights):
-        if not f.is_file():
-            raise FileNotFoundError(f"backbone predictor checkpoint incomplete: {f} not found")
-    raw = json.loads(cfg_file.read_text())
+    raw, state = load_model_folder(path, "head.pt", "woi backbone head")   # data only: no code runs while read
     names = list(raw.pop("surfaces"))
     cfg = BackboneConfig(**{**raw, "parts": tuple(raw["parts"])})
-    try:   # data only: a crafted file cannot run code while it is read
-        state = load_data_only(weights)
-    except UnreadableData as err:
-        raise ValueError(f"{weights} is not a woi backbone head: {err}") from err
     head = SurfaceHead(feature_dim(cfg), torch.zeros(len(names)))
     head.load_state_dict(state)
     return head.eval(), names, cfg

@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from woi.perception.base import FrictionPredictor, register
-from woi.utils.safe_load import UnreadableData, load_data_only
+from woi.utils.safe_load import load_model_folder
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "predictor_cnn"
 
@@ -140,18 +140,8 @@ def random_crop(x: torch.Tensor, prob: float, min_side: float, gen: torch.Genera
 
 
 def load_checkpoint(path: str | Path = DEFAULT_CHECKPOINT) -> FrictionCNN:
-    path = Path(path)
-    cfg_file, weights = path / "config.json", path / "model.pt"
-    for f in (cfg_file, weights):
-        if not f.is_file():
-            raise FileNotFoundError(f"CNN checkpoint incomplete: {f} not found")
-    raw = json.loads(cfg_file.read_text())
-    cfg = CNNConfig(**{**raw, "channels": tuple(raw["channels"])})
-    model = FrictionCNN(cfg)
-    try:   # data only: a crafted file cannot run code while it is read
-        state = load_data_only(weights)
-    except UnreadableData as err:
-        raise ValueError(f"{weights} is not a woi CNN checkpoint: {err}") from err
+    raw, state = load_model_folder(path, "model.pt", "woi CNN checkpoint")   # data only: no code runs while read
+    model = FrictionCNN(CNNConfig(**{**raw, "channels": tuple(raw["channels"])}))
     model.load_state_dict(state)
     return model.eval()
 

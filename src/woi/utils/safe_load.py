@@ -4,10 +4,12 @@ while it is read. Policy checkpoints and the predictor's weights both come throu
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import re
 import warnings
+from pathlib import Path
 
 import torch
 
@@ -37,3 +39,17 @@ def load_data_only(path: str | os.PathLike):
     except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, TypeError, AttributeError,
             KeyError, IndexError, OSError) as err:   # everything torch's reader raises on a bad file
         raise UnreadableData(_reason(err)) from err
+
+
+def load_model_folder(path: str | os.PathLike, weights_name: str, what: str) -> tuple[dict, dict]:
+    """A predictor folder's `config.json` (as a dict) and its weights file `weights_name` (data only);
+    a missing file is FileNotFoundError and an unreadable one ValueError, each one line naming `what`."""
+    path = Path(path)
+    cfg_file, weights = path / "config.json", path / weights_name
+    for f in (cfg_file, weights):
+        if not f.is_file():
+            raise FileNotFoundError(f"{what} incomplete: {f} not found")
+    try:
+        return json.loads(cfg_file.read_text()), load_data_only(weights)
+    except UnreadableData as err:
+        raise ValueError(f"{weights} is not a {what}: {err}") from err
