@@ -30,6 +30,7 @@ from woi.data.surfaces import SURFACES
 from woi.perception.backbone import MIN_SCALE, BackboneConfig, HeadTrainConfig, extract_features, fit_head, save_head
 from woi.perception.efficientnet_lite import WEIGHTS_SHA256, load_pretrained
 from woi.perception.evaluate import LOSO_HEADER, loso_row, metrics
+from woi.utils.files import tee_log
 
 SURFACE_MU = {s.name: s.mu for s in SURFACES}
 UNSURE_SCALE = 0.1  # ServiceConfig.unsure_scale: above this b the service publishes the low quantile
@@ -112,12 +113,7 @@ def main(argv: list[str] | None = None) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    log_file = open(out / "log.txt", "a")
-
-    def log(msg: str) -> None:
-        print(msg, flush=True)
-        log_file.write(msg + "\n")
-        log_file.flush()
+    log = tee_log(out / "log.txt")
 
     parts = tuple(p for p in args.parts.split(",") if p)
     full = BackboneConfig(image_size=args.image_size, parts=("head", "s5", "s6"), flip_average=args.flip)

@@ -37,6 +37,7 @@ from woi.perception.cnn import (
     train_cnn,
 )
 from woi.perception.evaluate import LOSO_HEADER, loso_row, metrics
+from woi.utils.files import tee_log
 
 
 class Loaded:
@@ -163,12 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     real, synth = read_manifest(args.real), read_manifest(args.synth)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    log_file = open(out / "log.txt", "a")
-
-    def log(msg: str) -> None:
-        print(msg, flush=True)
-        log_file.write(msg + "\n")
-        log_file.flush()
+    log = tee_log(out / "log.txt")
 
     tcfg = replace(CNNTrainConfig(), epochs=args.epochs, samples_per_epoch=args.samples_per_epoch, lr=args.lr,
                    time_cap_s=args.time_cap, threads=args.threads, seed=args.seed, balance_groups=True,

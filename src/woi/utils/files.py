@@ -41,3 +41,16 @@ def refuse_existing(*paths: str | os.PathLike, force: bool = False) -> None:
     for path in paths:
         if Path(path).exists():
             raise FileExistsError(f"{path} exists: pass --force to replace it, or choose another output")
+
+
+def tee_log(path: str | os.PathLike):
+    """A `log(msg)` that prints and appends each line to `path` at once, so a long job's log survives its being
+    stopped."""
+    handle = Path(path).open("a")
+
+    def log(msg: str) -> None:
+        print(msg, flush=True)
+        handle.write(msg + "\n")
+        handle.flush()
+
+    return log
