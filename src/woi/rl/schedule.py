@@ -126,7 +126,7 @@ MIXED_ICE_STAGE = Stage(WOI_CPU[-1].until, (
     "ice stage, a fifth on high friction: 4/5 uniform mu in [0.1, 0.15], 1/5 in [0.6, 1.0], pushes up to 0.3 m/s")
 WOI_CPU_MIXED_ICE: tuple[Stage, ...] = (*WOI_CPU[:-1], MIXED_ICE_STAGE)
 
-# A friction-aware recipe: what the fine-tunes of docs/training/estimator.md showed, built in from the start.
+# A friction-aware recipe: what the estimator fine-tunes of the shipped policy showed, built in from the start.
 # The estimator reads 25 steps (0.5 s, more than a stride; 5 steps let it learn the range but shrink it toward the
 # middle), the gait clock is paid enough to be followed (contact ×5.6: 0.42 s stances on high friction from
 # scratch, where the preset's weight taps at 0.12 s), tracking is sharp and strong (the fine-tunes' speed), the
