@@ -13,21 +13,10 @@ import sys
 from pathlib import Path
 
 from woi.data.builders import IMAGE_SUFFIXES
+from woi.utils.files import tee_log
 
 RUNS = Path("runs")
 IMAGE_FORMATS = ", ".join(sorted(s.lstrip(".") for s in IMAGE_SUFFIXES))
-
-
-def _log_to(path: str | None):
-    f = open(path, "a") if path else None
-
-    def log(msg: str) -> None:
-        print(msg, flush=True)
-        if f:
-            f.write(msg + "\n")
-            f.flush()
-
-    return log
 
 
 def _fresh_output(path: Path, force: bool, what: str) -> None:
@@ -41,7 +30,7 @@ def _train(args) -> int:
     from woi.data.manifest import read_manifest
 
     m = read_manifest(args.manifest)
-    log = _log_to(args.log)
+    log = tee_log(args.log)
     out = Path(args.out) if args.out else RUNS / f"predictor_{args.backend}"
     if args.backend == "backbone":
         print("error: the backbone head is fitted by scripts/loso_backbone.py --final (frozen features, no "

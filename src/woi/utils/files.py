@@ -43,14 +43,15 @@ def refuse_existing(*paths: str | os.PathLike, force: bool = False) -> None:
             raise FileExistsError(f"{path} exists: pass --force to replace it, or choose another output")
 
 
-def tee_log(path: str | os.PathLike):
-    """A `log(msg)` that prints and appends each line to `path` at once, so a long job's log survives its being
-    stopped."""
-    handle = Path(path).open("a")
+def tee_log(path: str | os.PathLike | None):
+    """A `log(msg)` that prints and appends each line to `path` at once (None: print only), so a long job's log
+    survives its being stopped."""
+    handle = Path(path).open("a") if path else None
 
     def log(msg: str) -> None:
         print(msg, flush=True)
-        handle.write(msg + "\n")
-        handle.flush()
+        if handle:
+            handle.write(msg + "\n")
+            handle.flush()
 
     return log
