@@ -62,16 +62,10 @@ def _mean_std(fmap: torch.Tensor) -> torch.Tensor:
 
 @torch.inference_mode()
 def _features_once(model: EfficientNetLite0, x: torch.Tensor, parts: tuple[str, ...]) -> torch.Tensor:
-    want = {MID_BLOCKS[p]: p for p in parts if p in MID_BLOCKS}
-    got: dict[str, torch.Tensor] = {}
-    x = (x - model.mean) / model.std
-    x = nn.functional.relu6(model._bn0(model._conv_stem(x)))
-    for i, block in enumerate(model._blocks):
-        x = block(x)
-        if i in want:
-            got[want[i]] = _mean_std(x)
+    last, tapped = model.trunk(x, frozenset(MID_BLOCKS[p] for p in parts if p in MID_BLOCKS))
+    got = {p: _mean_std(tapped[MID_BLOCKS[p]]) for p in parts if p in MID_BLOCKS}
     if "head" in parts:
-        got["head"] = nn.functional.relu6(model._bn1(model._conv_head(x))).mean(dim=(2, 3))
+        got["head"] = model.head_map(last).mean(dim=(2, 3))
     return torch.cat([got[p] for p in parts], dim=1)
 
 

@@ -118,13 +118,26 @@ class EfficientNetLite0(nn.Module):
         self.register_buffer("mean", torch.full((1, 3, 1, 1), 127.0 / 255.0), persistent=False)
         self.register_buffer("std", torch.full((1, 3, 1, 1), 128.0 / 255.0), persistent=False)
 
-    def feature_map(self, x: torch.Tensor) -> torch.Tensor:
-        """x: float N×3×H×W RGB in [0, 1] → N×1280×H/32×W/32."""
+    def trunk(self, x: torch.Tensor,
+              taps: frozenset[int] = frozenset()) -> tuple[torch.Tensor, dict[int, torch.Tensor]]:
+        """x: float N×3×H×W RGB in [0, 1] → the last MBConv block's output and the outputs of the blocks
+        numbered in `taps` (for mid-level features)."""
         x = (x - self.mean) / self.std
         x = nn.functional.relu6(self._bn0(self._conv_stem(x)))
-        for block in self._blocks:
+        tapped = {}
+        for i, block in enumerate(self._blocks):
             x = block(x)
-        return nn.functional.relu6(self._bn1(self._conv_head(x)))
+            if i in taps:
+                tapped[i] = x
+        return x, tapped
+
+    def head_map(self, trunk_out: torch.Tensor) -> torch.Tensor:
+        """The 1×1 head on the trunk's output → N×1280×H/32×W/32."""
+        return nn.functional.relu6(self._bn1(self._conv_head(trunk_out)))
+
+    def feature_map(self, x: torch.Tensor) -> torch.Tensor:
+        """x: float N×3×H×W RGB in [0, 1] → N×1280×H/32×W/32."""
+        return self.head_map(self.trunk(x)[0])
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """x: float N×3×H×W RGB in [0, 1] → pooled features N×1280."""
