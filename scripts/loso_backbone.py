@@ -27,13 +27,22 @@ import torch
 
 from woi.data.manifest import read_manifest
 from woi.data.surfaces import SURFACES
-from woi.perception.backbone import MIN_SCALE, BackboneConfig, HeadTrainConfig, extract_features, fit_head, save_head
+from woi.perception.backbone import (
+    BackboneConfig,
+    HeadTrainConfig,
+    extract_features,
+    feature_columns,
+    fit_head,
+    head_dist,
+    save_head,
+)
 from woi.perception.efficientnet_lite import WEIGHTS_SHA256, load_pretrained
 from woi.perception.evaluate import LOSO_HEADER, loso_row, metrics
+from woi.perception.service import ServiceConfig
 from woi.utils.files import tee_log
 
 SURFACE_MU = {s.name: s.mu for s in SURFACES}
-UNSURE_SCALE = 0.1  # ServiceConfig.unsure_scale: above this b the service publishes the low quantile
+UNSURE_SCALE = ServiceConfig().unsure_scale   # above this b the service publishes the low quantile
 
 
 def features_of(manifest, rows, cfg: BackboneConfig, cache: Path, model, log) -> np.ndarray:
@@ -70,14 +79,8 @@ def packaged_features(cfg: BackboneConfig, model) -> tuple[np.ndarray, list]:
     return extract_features(model, imgs, cfg), rows
 
 
-def predict(head, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    with torch.no_grad():
-        mu, b = head(torch.from_numpy(f))
-    return mu.numpy(), b.numpy() + MIN_SCALE
-
-
 def score(head, f, rows):
-    mu, b = predict(head, f)
+    mu, b = head_dist(head, f)
     return metrics(mu, np.array([r.mu for r in rows]), [r.surface for r in rows],
                    source=[r.source_id for r in rows], scale=b, quantile=0.1,
                    image=[r.image for r in rows], unsure_scale=UNSURE_SCALE)
@@ -86,7 +89,7 @@ def score(head, f, rows):
 def summary(res) -> dict:
     d = res.to_dict()
     d["scale_median"] = float(np.median(res.scale))
-    d["unsure_frac"] = float((res.scale > UNSURE_SCALE).mean())
+    d["unsure_frac"] = res.service_safety["unsure_frac"]
     d["mean_pred_per_surface"] = {k: v["mean_pred"] for k, v in res.per_surface.items()}
     return d
 
@@ -125,8 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     tag = f"{full.image_size}{'' if full.flip_average else '_noflip'}"
     fr_all = features_of(real, real.rows, full, out / f"features_real_{tag}.npz", model, log)
     fs_all = features_of(synth, synth.rows, full, out / f"features_synth_{tag}.npz", model, log)
-    offs = {"head": (0, 1280), "s5": (1280, 1280 + 224), "s6": (1280 + 224, 1280 + 224 + 384)}
-    cols = np.concatenate([np.arange(*offs[p]) for p in parts])
+    cols = feature_columns(parts, full.parts)
     fr, fs = fr_all[:, cols], fs_all[:, cols]
     fp, prow = packaged_features(full, model)
     fp = fp[:, cols]
@@ -172,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         mu, b = np.zeros(len(real.rows)), np.zeros(len(real.rows))
         for i in range(5):
             head, _ = fit(k != i)
-            mu[k == i], b[k == i] = predict(head, fr[k == i])
+            mu[k == i], b[k == i] = head_dist(head, fr[k == i])
         res = metrics(mu, np.array([r.mu for r in real.rows]), [r.surface for r in real.rows],
                       source=list(src), scale=b, quantile=0.1, unsure_scale=UNSURE_SCALE)
         result["in_distribution"] = summary(res)

@@ -85,9 +85,18 @@ def extract_features(model: EfficientNetLite0, images: np.ndarray, cfg: Backbone
     return np.concatenate(out).astype(np.float32)
 
 
+# Width of each pooled feature part: the head's 1280 channels; mean and std of stage 5's 112 and stage 6's 192.
+FEATURE_SIZES = {"head": 1280, "s5": 2 * 112, "s6": 2 * 192}
+
+
 def feature_dim(cfg: BackboneConfig) -> int:
-    sizes = {"head": 1280, "s5": 2 * 112, "s6": 2 * 192}
-    return sum(sizes[p] for p in cfg.parts)
+    return sum(FEATURE_SIZES[p] for p in cfg.parts)
+
+
+def feature_columns(parts: tuple[str, ...], of: tuple[str, ...] = BackboneConfig.parts) -> np.ndarray:
+    """The columns of `parts` in features extracted with the parts `of` (a cache of every part serves any subset)."""
+    start = dict(zip(of, np.cumsum([0, *(FEATURE_SIZES[p] for p in of)])))
+    return np.concatenate([np.arange(start[p], start[p] + FEATURE_SIZES[p]) for p in parts])
 
 
 class SurfaceHead(nn.Module):
@@ -111,6 +120,13 @@ class SurfaceHead(nn.Module):
 
 
 MIN_SCALE = 1e-3  # floor of the reported scale, as in the CNN's Laplace head
+
+
+@torch.inference_mode()
+def head_dist(head: SurfaceHead, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(μ, b) per row of pooled features, b floored at MIN_SCALE."""
+    mu, b = head(torch.from_numpy(features))
+    return mu.numpy(), (b + MIN_SCALE).numpy()
 
 
 def fit_head(features: np.ndarray, surfaces: list[str], surface_mu: dict[str, float], cfg: HeadTrainConfig,
@@ -178,11 +194,8 @@ class BackbonePredictor(FrictionPredictor):
         if threads:
             torch.set_num_threads(threads)
 
-    @torch.inference_mode()
     def _predict_dist(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        f = torch.from_numpy(extract_features(self.backbone, images, self.cfg))
-        mu, b = self.head(f)
-        return mu.numpy(), (b + MIN_SCALE).numpy()
+        return head_dist(self.head, extract_features(self.backbone, images, self.cfg))
 
     def _predict(self, images: np.ndarray) -> np.ndarray:
         return self._predict_dist(images)[0]
