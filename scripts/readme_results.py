@@ -24,6 +24,9 @@ RESULTS = ROOT / "results" / "episodes_1000"
 AWARENESS = ROOT / "results" / "friction_awareness"
 LOSO_BACKBONE = ROOT / "data" / "real_photos" / "loso_backbone.json"   # scripts/loso_backbone.py
 REAL_PHOTOS = ROOT / "data" / "real_photos" / "manifest.jsonl"       # scripts/fetch_real_photos.py
+# The 29-DoF policy src/woi/checkpoints/paper_woi.pt (runs/paper_ft4's 8900, the file evaluated): `woi eval CKPT
+# --preset paper --scenarios mu=0.1 "1.0->0.1" mu=0.5 mu=1.0 --episodes 200 --num-envs 200 --out results/paper_ft4/eval200_08900`.
+PAPER_POLICY = ROOT / "results" / "paper_ft4" / "eval200_08900"
 README = ROOT / "README.md"
 BLOCKS = ("results", "limitations")   # <!-- NAME:begin --> … <!-- NAME:end --> in README.md
 
@@ -106,6 +109,8 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
     loso = json.loads(LOSO_BACKBONE.read_text())
     held_out = [fold["result"]["mae"] for fold in loso["folds"]]
     surfaces = {json.loads(line)["surface"] for line in REAL_PHOTOS.read_text().splitlines() if line.strip()}
+    paper = {r["scenario"]: r for r in json.loads((PAPER_POLICY / "table2.json").read_text())["rows"]}
+    paper_meta = json.loads((PAPER_POLICY / "results_woi.json").read_text())["metadata"]
     return "\n".join((
         f"- **Ice is below the paper**: {ice['E_succ']:.1f} / {step['E_succ']:.1f} % success on μ = 0.1 / 1.0 → 0.1 "
         f"against {ice['E_succ_paper']:g} / {step['E_succ_paper']:g} %, and a retrain is less sure: its last stage is "
@@ -123,7 +128,12 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
         f"(`--backend backbone`), reads them with MAE {min(held_out):.2f}–{max(held_out):.2f} (pooled "
         f"{loso['pooled_held_out_mae']:.2f}) against a target of 0.12 ([leave-one-source-out results]"
         "(data/real_photos/loso_results.md)); where unsure, the 1 Hz service passes a conservative μ.",
-        "- **Legs only**: arms and waist locked; the 29-DoF `paper` preset needs a GPU and has not run on one.",
+        "- **Legs only, but for a first 29-DoF policy**: the shipped policies lock the arms and waist. "
+        "`paper_woi.pt` drives all 29 joints (the friction-aware cpu policy widened and continued on the `paper` "
+        f"physics on this CPU, {paper_meta['env_steps'] / 1e6:.1f}M env steps in all): "
+        f"{paper['mu=0.1']['E_succ']:.1f} / {paper['1.0->0.1']['E_succ']:.1f} % on μ = 0.1 / 1.0 → 0.1 and "
+        f"{paper['mu=1.0']['E_succ']:.1f} % on μ = 1.0 ({paper['mu=1.0']['n_episodes']} episodes), T_trial "
+        f"{paper['mu=1.0']['T_trial']:.1f} s on μ = 1.0 ([the record](docs/training/paper.md)).",
         "- **Not run on hardware**: the robot bridge is tested against a fake G1 over loopback DDS, Qwen2.5-VL-7B only "
         "as a tiny random config.",
     ))

@@ -33,11 +33,16 @@ def waist_ckpt(tmp_path_factory):
     return tiny_checkpoint(tmp_path_factory, preset="cpu_waist")
 
 
-@pytest.mark.parametrize("which", ["ckpt", "waist_ckpt"])
+@pytest.fixture(scope="module")
+def paper_ckpt(tmp_path_factory):
+    return tiny_checkpoint(tmp_path_factory, preset="paper")
+
+
+@pytest.mark.parametrize("which", ["ckpt", "waist_ckpt", "paper_ckpt"])
 def test_runtime_observations_equal_the_training_env(which, request):
     """The runtime, fed the env's state, command and μ_pred, builds exactly the env's actor inputs
     at every step (histories, gait clock, last action included), and its actions drive the env —
-    for the legs preset and for the legs + waist yaw one."""
+    for the legs preset, the legs + waist yaw one and the 29-DoF one."""
     from woi.envs.locomotion import LocomotionEnv
     from woi.eval.config import EvalConfig
     from woi.eval.runner import eval_env_config
@@ -160,22 +165,26 @@ def _sdk_available() -> bool:
 
 
 @pytest.mark.skipif(not _sdk_available(), reason="unitree_sdk2py not importable (scripts/install_unitree_sdk.sh)")
-def test_deploy_real_drives_the_loopback_fake_robot(ckpt):
+@pytest.mark.parametrize("which", ["ckpt", "paper_ckpt"])
+def test_deploy_real_drives_the_loopback_fake_robot(which, request):
     """run_real against the fake G1 of deploy_helpers over loopback DDS: arm, start sequence,
-    a short policy run, damping at the end — through the real message layer."""
+    a short policy run, damping at the end — through the real message layer; the legs policy
+    holds the arms and waist, the 29-DoF one drives every joint."""
     from deploy_helpers import FakeG1, is_damping, poll_until
 
     from woi.deploy.real import RealConfig, robot_config_for, run_real
     from woi.deploy.safety import SafetyConfig
 
-    spec, policy = load_runtime_policy(ckpt, "torch")
+    spec, policy = load_runtime_policy(request.getfixturevalue(which), "torch")
     robot, index = robot_config_for(spec)
     tag = f"woi_real_{os.getpid()}_{uuid.uuid4().hex[:8]}"
-    # Timeouts 3× the defaults, as in test_deploy_bridge: the 2 shared cores can starve a process.
+    # Timeouts far above the defaults: the fake robot's process stalled for 1.1-1.2 s in slow full-suite
+    # runs on the 2 shared cores, and this test is about the message path, not the stale-state trip
+    # (test_deploy_safety times that trip).
     cfg = RealConfig(interface="lo", domain_id=1, lowcmd_topic=f"rt/{tag}/lowcmd", lowstate_topic=f"rt/{tag}/lowstate",
                      command_source="fixed", command=(0.5, 0.0, 0.0), zero_torque_s=0.1, ramp_s=0.3, hold_s=0.2,
-                     max_seconds=0.6, fixed_mu=0.4, loop_timeout=0.3, watchdog_timeout=0.6,
-                     safety=SafetyConfig(state_timeout=0.3))
+                     max_seconds=0.6, fixed_mu=0.4, loop_timeout=1.5, watchdog_timeout=3.0,
+                     safety=SafetyConfig(state_timeout=2.0))
     fake = FakeG1(cfg.lowcmd_topic, cfg.lowstate_topic, robot.default_q + 0.02, rate_hz=200)
 
     try:
@@ -204,7 +213,9 @@ def test_deploy_real_drives_the_loopback_fake_robot(ckpt):
     np.testing.assert_allclose(np.array(last["kp"])[index], spec.kp, rtol=1e-6)
     others = np.setdiff1d(np.arange(29), index)
     np.testing.assert_allclose(q[others], robot.default_q[others], atol=1e-6)   # arms/waist held
-    assert np.abs(q[index] - spec.default_joint_pos).max() > 1e-3                 # the policy moved the legs
+    assert len(others) == (0 if which == "paper_ckpt" else 29 - 12)
+    moved = np.abs(q[index] - spec.default_joint_pos) > 1e-3                      # the policy moved its joints
+    assert moved.sum() >= (20 if which == "paper_ckpt" else 6), moved
     assert np.all(q >= robot.q_min) and np.all(q <= robot.q_max)
     assert is_damping(rep["last"]), rep["last"]          # closing the bridge left the robot damping
 

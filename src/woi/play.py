@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from woi.deploy.cli import check_policy_and_command
+from woi.perception.base import CPU_IMAGE_BACKENDS
 from woi.utils.args import positive_float, positive_int
 from woi.utils.args import video_size as _size
 from woi.utils.files import refuse_existing
@@ -82,7 +83,7 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing video (default: refuse)")
     p.add_argument("--egocentric", action="store_true", help="the head camera beside the tracking view")
     p.add_argument("--seconds", type=positive_float, default=20.0)
-    p.add_argument("--predictor", choices=("cnn", "backbone", "oracle"), default="cnn")
+    p.add_argument("--predictor", choices=(*CPU_IMAGE_BACKENDS, "oracle"), default="cnn")
     p.add_argument("--physics", choices=("policy", "full"), default="policy",
                    help="the policy's own physics (default) or the full-fidelity sim2sim model")
     p.add_argument("--backend", choices=("torch", "onnx"), default="torch")

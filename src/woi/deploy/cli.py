@@ -11,6 +11,7 @@ import sys
 import traceback
 from pathlib import Path
 
+from woi.perception.base import CPU_IMAGE_BACKENDS, IMAGE_BACKENDS
 from woi.utils.args import positive_float, positive_int, thread_count, video_size
 from woi.utils.files import refuse_existing
 
@@ -194,7 +195,7 @@ def register(sub) -> None:
 
     s = dsub.add_parser("sim2sim", help="camera-in-the-loop MuJoCo: policy + 1 Hz friction predictor")
     s.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT), help="training .pt or exported .onnx")
-    s.add_argument("--predictor", nargs="+", choices=("cnn", "backbone", "oracle"), default=["cnn", "oracle"],
+    s.add_argument("--predictor", nargs="+", choices=(*CPU_IMAGE_BACKENDS, "oracle"), default=["cnn", "oracle"],
                    help="one or more predictors, compared side by side (default: cnn oracle)")
     s.add_argument("--predictor-checkpoint", default=None,
                    help="image predictor folder (default: each backend's shipped one)")
@@ -232,7 +233,7 @@ def register(sub) -> None:
     r.add_argument("--speed-governor", type=float, default=0.0, metavar="K", help=GOVERNOR_HELP)
     r.add_argument("--governor-min-speed", type=float, default=0.0, metavar="V", help=GOVERNOR_MIN_HELP)
     r.add_argument("--camera", default=None, help="camera device or video file for the predictor, e.g. /dev/video4")
-    r.add_argument("--predictor", choices=("cnn", "backbone", "qwen_lora"), default="cnn")
+    r.add_argument("--predictor", choices=IMAGE_BACKENDS, default="cnn")
     r.add_argument("--predictor-checkpoint", default=None)
     r.add_argument("--mu", type=float, default=None, help="fixed μ_pred instead of a predictor (gantry tests)")
     r.add_argument("--zero-torque", type=float, default=1.0, help="s limp before the ramp")

@@ -61,12 +61,13 @@ from woi.eval.config import EvalThresholds  # noqa: E402
 from woi.eval.metrics import EpisodeMetrics, EpisodeRecorder, episode_metrics, tilt_from_projected_gravity  # noqa: E402
 from woi.eval.runner import EVAL_DOMAIN_RAND  # noqa: E402
 from woi.eval.scenarios import Scenario, parse_scenario  # noqa: E402
+from woi.perception.base import CPU_IMAGE_BACKENDS  # noqa: E402
 from woi.perception.service import FrictionService, LatestFrame, ServiceConfig  # noqa: E402
 from woi.sim.base import SimState  # noqa: E402
 from woi.sim.layout import ModelLayout  # noqa: E402
 
 PHYSICS = ("policy", "full")
-IMAGE_PREDICTORS = ("cnn", "backbone")   # read the head camera; the oracle reads the true μ ahead
+IMAGE_PREDICTORS = CPU_IMAGE_BACKENDS   # read the head camera; the oracle reads the true μ ahead
 PREDICTORS = (*IMAGE_PREDICTORS, "oracle")
 
 # Floors like the paper's real-world tests (§4.3), with the surface table's nominal μ so that each

@@ -135,6 +135,7 @@ def _save_scenario(results_path: Path, bands_path: Path, key: str, meta: dict, r
                    name: str, run) -> None:
     """Add one finished scenario to the method's results file and speed bands, and print its row."""
     from woi.eval import plots, tables  # noqa: PLC0415
+    from woi.eval.metrics import FALL_CAUSES, FALL_SHORT  # noqa: PLC0415
     results[name] = r = run.metrics.summarize(name)
     bands[name] = plots.speed_bands(run.foot_speed)
     tables.save_results(results_path, {key: results}, {**meta, "eval": {**meta["eval"], "scenarios": list(results)}})
@@ -147,8 +148,7 @@ def _save_scenario(results_path: Path, bands_path: Path, key: str, meta: dict, r
         if r.T_detect_median is not None and not math.isnan(r.T_detect_median):
             line += f"  T_detect {r.T_detect_median:4.2f} s"
     if r.E_fall_yaw_spin is not None:
-        line += (f"  falls: spin {r.E_fall_yaw_spin:.1f} / fwd {r.E_fall_forward:.1f} / back {r.E_fall_backward:.1f}"
-                 f" / side {r.E_fall_sideways:.1f} / other {r.E_fall_other:.1f}")
+        line += "  falls: " + " / ".join(f"{FALL_SHORT[c]} {getattr(r, f'E_fall_{c}'):.1f}" for c in FALL_CAUSES)
     tqdm.write(line + f"  (N={r.N})")
 
 

@@ -95,6 +95,7 @@ SPEED_SKIP_S = 1.0
 STANCE_BINS = 100
 # Why a fallen episode fell (module docstring); EpisodeMetrics.fall_cause holds an index into this, -1: no fall.
 FALL_CAUSES = ("yaw_spin", "forward", "backward", "sideways", "other")
+FALL_SHORT = {"yaw_spin": "spin", "forward": "fwd", "backward": "back", "sideways": "side", "other": "other"}
 
 
 class EpisodeBatchError(ValueError):

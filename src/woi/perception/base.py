@@ -80,6 +80,10 @@ def conservative_mu(mu, scale, quantile: float = 0.1):
     return np.clip(low, 0.0, 1.0)
 
 
+# Backends that read a camera image; the first two run on a CPU (sim2sim, play), the VLM needs a GPU.
+IMAGE_BACKENDS = ("cnn", "backbone", "qwen_lora")
+CPU_IMAGE_BACKENDS = IMAGE_BACKENDS[:2]
+
 _REGISTRY: dict[str, Callable[..., FrictionPredictor]] = {}
 # Backends that register themselves on import; imported only when asked for by name.
 _LAZY = {

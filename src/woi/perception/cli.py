@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from woi.data.builders import IMAGE_SUFFIXES
+from woi.perception.base import IMAGE_BACKENDS
 from woi.utils.files import tee_log
 
 RUNS = Path("runs")
@@ -151,7 +152,7 @@ def register(subparsers) -> None:
     sub = p.add_subparsers(dest="predictor_command", metavar="ACTION")
 
     def common(q, need_ckpt=True, manifest_required=True):
-        q.add_argument("--backend", choices=("cnn", "backbone", "qwen_lora"), default="cnn")
+        q.add_argument("--backend", choices=IMAGE_BACKENDS, default="cnn")
         if manifest_required:
             q.add_argument("--manifest", required=True, help="dataset manifest (.jsonl or .csv)")
         q.add_argument("--model", default="Qwen/Qwen2.5-VL-7B-Instruct", help="qwen_lora base model id or path")
