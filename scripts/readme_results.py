@@ -25,7 +25,8 @@ AWARENESS = ROOT / "results" / "friction_awareness"
 LOSO_BACKBONE = ROOT / "data" / "real_photos" / "loso_backbone.json"   # scripts/loso_backbone.py
 REAL_PHOTOS = ROOT / "data" / "real_photos" / "manifest.jsonl"       # scripts/fetch_real_photos.py
 # The 29-DoF policy src/woi/checkpoints/paper_woi.pt (runs/paper_ft4's 8900, the file evaluated): `woi eval CKPT
-# --preset paper --scenarios mu=0.1 "1.0->0.1" mu=0.5 mu=1.0 --episodes 200 --num-envs 200 --out results/paper_ft4/eval200_08900`.
+# --preset paper --scenarios mu=0.1 "1.0->0.1" mu=0.5 mu=1.0 --episodes 200 --num-envs 200
+# --out results/paper_ft4/eval200_08900`.
 PAPER_POLICY = ROOT / "results" / "paper_ft4" / "eval200_08900"
 README = ROOT / "README.md"
 BLOCKS = ("results", "limitations")   # <!-- NAME:begin --> … <!-- NAME:end --> in README.md

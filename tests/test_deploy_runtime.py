@@ -38,6 +38,12 @@ def paper_ckpt(tmp_path_factory):
     return tiny_checkpoint(tmp_path_factory, preset="paper")
 
 
+@pytest.fixture(scope="module")
+def shipped_paper_ckpt():
+    from woi.rl.checkpoint import SHIPPED_POLICY
+    return SHIPPED_POLICY.with_name("paper_woi.pt")
+
+
 @pytest.mark.parametrize("which", ["ckpt", "waist_ckpt", "paper_ckpt"])
 def test_runtime_observations_equal_the_training_env(which, request):
     """The runtime, fed the env's state, command and μ_pred, builds exactly the env's actor inputs
@@ -165,11 +171,11 @@ def _sdk_available() -> bool:
 
 
 @pytest.mark.skipif(not _sdk_available(), reason="unitree_sdk2py not importable (scripts/install_unitree_sdk.sh)")
-@pytest.mark.parametrize("which", ["ckpt", "paper_ckpt"])
+@pytest.mark.parametrize("which", ["ckpt", "shipped_paper_ckpt"])
 def test_deploy_real_drives_the_loopback_fake_robot(which, request):
     """run_real against the fake G1 of deploy_helpers over loopback DDS: arm, start sequence,
     a short policy run, damping at the end — through the real message layer; the legs policy
-    holds the arms and waist, the 29-DoF one drives every joint."""
+    holds the arms and waist, the shipped 29-DoF one drives every joint."""
     from deploy_helpers import FakeG1, is_damping, poll_until
 
     from woi.deploy.real import RealConfig, robot_config_for, run_real
@@ -213,9 +219,9 @@ def test_deploy_real_drives_the_loopback_fake_robot(which, request):
     np.testing.assert_allclose(np.array(last["kp"])[index], spec.kp, rtol=1e-6)
     others = np.setdiff1d(np.arange(29), index)
     np.testing.assert_allclose(q[others], robot.default_q[others], atol=1e-6)   # arms/waist held
-    assert len(others) == (0 if which == "paper_ckpt" else 29 - 12)
+    assert len(others) == (0 if which == "shipped_paper_ckpt" else 29 - 12)
     moved = np.abs(q[index] - spec.default_joint_pos) > 1e-3                      # the policy moved its joints
-    assert moved.sum() >= (20 if which == "paper_ckpt" else 6), moved
+    assert moved.sum() >= (20 if which == "shipped_paper_ckpt" else 6), moved
     assert np.all(q >= robot.q_min) and np.all(q <= robot.q_max)
     assert is_damping(rep["last"]), rep["last"]          # closing the bridge left the robot damping
 

@@ -179,6 +179,22 @@ SHIPPED_LEGGED_GYM_CPU: tuple[Stage, ...] = (
           "LeggedGym-style: wider, stronger velocity tracking from the start, 5 PPO epochs"),
 )
 
+# The recipe of src/woi/checkpoints/paper_woi.pt, the first 29-DoF policy: cpu_woi_aware's 6400 fine-tuned 300
+# iterations on the cpu preset (speed cap 4 × μ, half the episodes on ice: results/aware_s0/ft4_06700.pt), widened
+# to the paper preset and continued with the same settings to 9000; its 8900 ships. The overrides give the paper
+# preset what the widened checkpoint carries from the cpu run: its network, envs, PPO and reward settings.
+SHIPPED_PAPER_WOI: tuple[Stage, ...] = (
+    Stage(9000, ("env.num_envs=256", "train.ppo.num_learning_epochs=2", "train.ppo.entropy_coef=0.002",
+                 "train.max_iterations=3000", "train.model.hidden_dims=[128,64,32]",
+                 "train.model.critic_hidden_dims=[128,64,32]", "train.model.latent_dim=16",
+                 "train.model.estimator_hidden=16", "env.observations.estimator_history_length=25",
+                 "env.friction.curriculum_start_low=0.6", "env.friction.p_ice=1.0", "env.domain_rand.push_max_vel=0.5",
+                 "env.rewards.safe_speed_per_mu=4.0", "env.rewards.scales.tracking_lin_vel=2.0",
+                 "env.rewards.scales.tracking_ang_vel=1.5", "env.rewards.scales.contact=0.5",
+                 "env.rewards.scales.feet_slip=-0.3", "env.rewards.scales.termination=-300"),
+          "the cpu fine-tune's network, envs, PPO and rewards on the 29-DoF robot"),
+)
+
 SCHEDULES: dict[str, Schedule] = {
     "shipped_cpu_woi": Schedule(
         "cpu", WOI_CPU, "the shipped WoI policy's recipe, from scratch to 6400 (39.3M env steps)",
@@ -206,6 +222,11 @@ SCHEDULES: dict[str, Schedule] = {
         "cpu", AWARE_AIR_TIME_CPU,
         "an experiment, not a recipe to use: cpu_woi_aware with legged_gym's air-time term from 1050 (longer stances "
         "on high friction, more falls everywhere)"),
+    "shipped_paper_woi": Schedule(
+        "paper", SHIPPED_PAPER_WOI,
+        "the shipped 29-DoF policy's recipe: a friction-aware cpu fine-tune widened to the paper preset, 6700 -> 9000",
+        ships=("paper_woi.pt --method woi",), starts_at=6700,
+        start_from="woi widen results/aware_s0/ft4_06700.pt --preset paper --run-dir RUN_DIR, then --resume"),
     "cpu_woi_from_wo_vlm": Schedule(
         "cpu", WOI_FROM_WO_VLM_CPU,
         "shipped_cpu_woi's last 700 iterations, continuing a w/o VLM run (woi widen --add-mu-pred) or a "
