@@ -24,10 +24,10 @@ RESULTS = ROOT / "results" / "episodes_1000"
 AWARENESS = ROOT / "results" / "friction_awareness"
 LOSO_BACKBONE = ROOT / "data" / "real_photos" / "loso_backbone.json"   # scripts/loso_backbone.py
 REAL_PHOTOS = ROOT / "data" / "real_photos" / "manifest.jsonl"       # scripts/fetch_real_photos.py
-# The 29-DoF policy src/woi/checkpoints/paper_woi.pt (runs/paper_ft4's 8900, the file evaluated): `woi eval CKPT
+# The 29-DoF policy src/woi/checkpoints/paper_woi.pt (runs/paper_yaw's 9653, the file evaluated): `woi eval CKPT
 # --preset paper --scenarios mu=0.1 "1.0->0.1" mu=0.5 mu=1.0 --episodes 200 --num-envs 200
-# --out results/paper_ft4/eval200_08900`.
-PAPER_POLICY = ROOT / "results" / "paper_ft4" / "eval200_08900"
+# --out results/paper_ft4/eval200_09653`.
+PAPER_POLICY = ROOT / "results" / "paper_ft4" / "eval200_09653"
 README = ROOT / "README.md"
 BLOCKS = ("results", "limitations")   # <!-- NAME:begin --> … <!-- NAME:end --> in README.md
 
@@ -129,7 +129,7 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
         f"(`--backend backbone`), reads them with MAE {min(held_out):.2f}–{max(held_out):.2f} (pooled "
         f"{loso['pooled_held_out_mae']:.2f}) against a target of 0.12 ([leave-one-source-out results]"
         "(data/real_photos/loso_results.md)); where unsure, the 1 Hz service passes a conservative μ.",
-        "- **Legs only, but for a first 29-DoF policy**: the shipped policies lock the arms and waist. "
+        "- **Legs only, but for a first 29-DoF policy**: the `cpu` policies lock the arms and waist. "
         "`paper_woi.pt` drives all 29 joints (the friction-aware cpu policy widened and continued on the `paper` "
         f"physics on this CPU, {paper_meta['env_steps'] / 1e6:.1f}M env steps in all): "
         f"{paper['mu=0.1']['E_succ']:.1f} / {paper['1.0->0.1']['E_succ']:.1f} % on μ = 0.1 / 1.0 → 0.1 and "
