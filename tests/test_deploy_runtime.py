@@ -40,8 +40,8 @@ def paper_ckpt(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def shipped_paper_ckpt():
-    from woi.rl.checkpoint import SHIPPED_POLICY
-    return SHIPPED_POLICY.with_name("paper_woi.pt")
+    from woi.rl.checkpoint import SHIPPED_PAPER_POLICY
+    return SHIPPED_PAPER_POLICY
 
 
 @pytest.mark.parametrize("which", ["ckpt", "waist_ckpt", "paper_ckpt"])

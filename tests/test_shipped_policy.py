@@ -24,20 +24,20 @@ import pytest
 import woi
 from woi.eval.config import EvalConfig
 from woi.eval.runner import evaluate_policy
-from woi.rl.policy import load_policy
+from woi.rl.checkpoint import SHIPPED_PAPER_POLICY
+from woi.rl.policy import LoadedPolicy, load_policy
 
 SHIPPED = Path(woi.__file__).resolve().parent / "checkpoints" / "cpu_woi.pt"
-PAPER = SHIPPED.with_name("paper_woi.pt")   # the 29-DoF intermediate (docs/training/paper.md)
 TABLE2 = Path(__file__).resolve().parents[1] / "results" / "episodes_1000" / "table2.json"
 
 FAST = {"mu=1.0": 95.0, "1.0->0.1": 85.0}
 SLOW = {"mu=1.0": 96.0, "1.0->0.1": 88.0, "mu=0.1": 88.0}
 
 
-def _success(episodes: int, scenarios: tuple[str, ...], checkpoint: Path = SHIPPED) -> dict[str, float]:
+def _success(episodes: int, scenarios: tuple[str, ...], policy: LoadedPolicy | None = None) -> dict[str, float]:
     # Whatever the file's layout (full training state or weights only), load_policy is how every
     # command reads it.
-    policy = load_policy(checkpoint)
+    policy = policy or load_policy(SHIPPED)
     cfg = EvalConfig(episodes=episodes, scenarios=scenarios, seed=0)
     runs = evaluate_policy(policy, cfg, num_envs=episodes, show_progress=False)
     return {name: run.metrics.summarize(name).E_succ for name, run in runs.items()}
@@ -65,7 +65,7 @@ def test_shipped_policy_walks_at_200_episodes():
 @pytest.mark.slow
 def test_29_dof_policy_drives_every_joint_and_walks_on_high_friction():
     # 100 % on μ = 1.0 at 200 episodes (results/paper_ft4/eval200_09653): under 45 of 50 has P < 1e-5 even at p = 0.97.
-    policy = load_policy(PAPER)
+    policy = load_policy(SHIPPED_PAPER_POLICY)   # the 29-DoF intermediate (docs/training/paper.md)
     assert policy.exp.preset == "paper" and len(policy.exp.env.scene.actuated_joints) == 29
-    success = _success(50, ("mu=1.0",), PAPER)
+    success = _success(50, ("mu=1.0",), policy)
     assert success["mu=1.0"] >= 90.0, f"μ = 1.0: {success['mu=1.0']:.1f} % success, expected ≥ 90 %"

@@ -31,10 +31,19 @@ METHODS = ("woi", "wo_vlm", "wo_estimator", "wo_both", "woi_1dcnn", "woi_lstm", 
 # shipped WoI policy have the base sizes; `--set` with CPU_BASE_NETWORK_OVERRIDES trains those.
 CPU_NETWORK = dict(latent_dim=16, estimator_hidden=16, hidden_dims=(128, 64, 32), critic_hidden_dims=(128, 64, 32))
 CPU_ESTIMATOR_WINDOW = 5
+
+
+def _model_overrides(values: dict) -> tuple[str, ...]:
+    """`values` as `--set train.model.NAME=JSON` overrides."""
+    return tuple(f"train.model.{name}={json.dumps(value, separators=(',', ':'))}" for name, value in values.items())
+
+
+# CPU_NETWORK as overrides, for a run of another preset that carries the cpu network (a widened cpu checkpoint).
+CPU_NETWORK_OVERRIDES = _model_overrides(CPU_NETWORK)
 # The base values of the fields CPU_NETWORK and CPU_ESTIMATOR_WINDOW change, as `--set` overrides (JSON values).
 CPU_BASE_NETWORK_OVERRIDES = (
     f"env.observations.estimator_history_length={ObservationConfig().estimator_history_length}",
-    *(f"train.model.{name}={json.dumps(getattr(ModelConfig(), name), separators=(',', ':'))}" for name in CPU_NETWORK),
+    *_model_overrides({name: getattr(ModelConfig(), name) for name in CPU_NETWORK}),
 )
 
 

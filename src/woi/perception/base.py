@@ -80,18 +80,14 @@ def conservative_mu(mu, scale, quantile: float = 0.1):
     return np.clip(low, 0.0, 1.0)
 
 
-# Backends that read a camera image; the first two run on a CPU (sim2sim, play), the VLM needs a GPU.
-IMAGE_BACKENDS = ("cnn", "backbone", "qwen_lora")
-CPU_IMAGE_BACKENDS = IMAGE_BACKENDS[:2]
+# Backends that read a camera image: the CPU ones run in sim2sim and play, the VLM needs a GPU.
+CPU_IMAGE_BACKENDS = ("cnn", "backbone")
+IMAGE_BACKENDS = (*CPU_IMAGE_BACKENDS, "qwen_lora")
 
 _REGISTRY: dict[str, Callable[..., FrictionPredictor]] = {}
-# Backends that register themselves on import; imported only when asked for by name.
-_LAZY = {
-    "cnn": "woi.perception.cnn",
-    "backbone": "woi.perception.backbone",
-    "qwen_lora": "woi.perception.qwen_lora",
-    "oracle": "woi.perception.oracle",
-}
+# Backends that register themselves on import (each in its own module woi.perception.<name>); imported only when
+# asked for by name.
+_LAZY = {name: f"woi.perception.{name}" for name in (*IMAGE_BACKENDS, "oracle")}
 
 
 def register(name: str) -> Callable:

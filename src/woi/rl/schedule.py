@@ -16,7 +16,7 @@ import sys
 from dataclasses import dataclass
 from itertools import pairwise
 
-from woi.configs.presets import CPU_BASE_NETWORK_OVERRIDES, ROBOT_MODEL_VARIANT_OF
+from woi.configs.presets import CPU_BASE_NETWORK_OVERRIDES, CPU_NETWORK_OVERRIDES, ROBOT_MODEL_VARIANT_OF
 
 
 @dataclass(frozen=True)
@@ -186,9 +186,7 @@ SHIPPED_LEGGED_GYM_CPU: tuple[Stage, ...] = (
 # preset what the widened checkpoint carries from the cpu run: its network, envs, PPO and reward settings.
 SHIPPED_PAPER_WOI: tuple[Stage, ...] = (
     Stage(9000, ("env.num_envs=256", "train.ppo.num_learning_epochs=2", "train.ppo.entropy_coef=0.002",
-                 "train.max_iterations=3000", "train.model.hidden_dims=[128,64,32]",
-                 "train.model.critic_hidden_dims=[128,64,32]", "train.model.latent_dim=16",
-                 "train.model.estimator_hidden=16", "env.observations.estimator_history_length=25",
+                 "train.max_iterations=3000", *CPU_NETWORK_OVERRIDES, "env.observations.estimator_history_length=25",
                  "env.friction.curriculum_start_low=0.6", "env.friction.p_ice=1.0", "env.domain_rand.push_max_vel=0.5",
                  "env.rewards.safe_speed_per_mu=4.0", "env.rewards.scales.tracking_lin_vel=2.0",
                  "env.rewards.scales.tracking_ang_vel=1.5", "env.rewards.scales.contact=0.5",
