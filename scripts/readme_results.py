@@ -4,9 +4,10 @@
     python scripts/readme_results.py --check    # exit 1 if README.md's table differs from the files
 
 It reads `results/episodes_1000/table2.json` (success, slip, distance and T_trial of every method with the paper's
-figure beside each) and each method's `results_<method>.json` there (the checkpoint, its iteration and env steps,
-and the evaluation's protocol), and replaces what lies between `<!-- results:begin -->` and `<!-- results:end -->`
-(the table) and between `<!-- limitations:begin -->` and `<!-- limitations:end -->` (the figures of the shortfalls).
+figure beside each), each method's `results_<method>.json` there (the checkpoint, its iteration and env steps,
+and the evaluation's protocol) and the 29-DoF policy's files of the same protocol (`PAPER_POLICY`), and replaces
+what lies between `<!-- results:begin -->` and `<!-- results:end -->` (the table) and between
+`<!-- limitations:begin -->` and `<!-- limitations:end -->` (the figures of the shortfalls).
 """
 
 from __future__ import annotations
@@ -24,10 +25,9 @@ RESULTS = ROOT / "results" / "episodes_1000"
 AWARENESS = ROOT / "results" / "friction_awareness"
 LOSO_BACKBONE = ROOT / "data" / "real_photos" / "loso_backbone.json"   # scripts/loso_backbone.py
 REAL_PHOTOS = ROOT / "data" / "real_photos" / "manifest.jsonl"       # scripts/fetch_real_photos.py
-# The 29-DoF policy src/woi/checkpoints/paper_woi.pt (runs/paper_yaw's 9653, the file evaluated): `woi eval CKPT
-# --preset paper --scenarios mu=0.1 "1.0->0.1" mu=0.5 mu=1.0 --episodes 200 --num-envs 200
-# --out results/paper_ft4/eval200_09653`.
-PAPER_POLICY = ROOT / "results" / "paper_ft4" / "eval200_09653"
+# The 29-DoF policy src/woi/checkpoints/paper_woi.pt (its recipe's 11850, the file evaluated): `woi eval CKPT
+# --preset paper --episodes 1000 --scenarios paper --num-envs 200 --out results/paper_ft4/eval1000_11850`.
+PAPER_POLICY = ROOT / "results" / "paper_ft4" / "eval1000_11850"
 README = ROOT / "README.md"
 BLOCKS = ("results", "limitations")   # <!-- NAME:begin --> … <!-- NAME:end --> in README.md
 
@@ -65,30 +65,47 @@ def _load(results_dir: Path) -> tuple[dict, dict]:
     return rows, meta
 
 
+def _load_paper_policy(n: int, seed: int) -> tuple[dict, dict]:
+    """The 29-DoF policy's rows by scenario and its metadata, refused unless on the table's protocol."""
+    rows = {r["scenario"]: r for r in json.loads((PAPER_POLICY / "table2.json").read_text())["rows"]}
+    meta = json.loads((PAPER_POLICY / "results_woi.json").read_text())["metadata"]
+    missing = [s for s in SCENARIOS if s not in rows]
+    if missing or {rows[s]["n_episodes"] for s in SCENARIOS} != {n} or meta["eval"]["seed"] != seed:
+        raise SystemExit(f"{PAPER_POLICY}: not the table's protocol ({n} episodes, seed {seed}, every scenario)")
+    return rows, meta
+
+
 def render_table(results_dir: Path = RESULTS) -> str:
     rows, meta = _load(results_dir)
     episodes = {rows[(m, s)]["n_episodes"] for m, _ in METHODS for s in SCENARIOS}
     seeds = {meta[m]["eval"]["seed"] for m, _ in METHODS}
-    head = "| scenario | " + " | ".join(f"{label} success %" for _, label in METHODS) + " | WoI E_slip % |"
-    lines = [head, "|---|" + "---:|" * (len(METHODS) + 1)]
+    (n,), (seed,) = episodes, seeds
+    paper, paper_meta = _load_paper_policy(n, seed)
+    labels = [METHODS[0][1], "WoI 29-DoF", *(label for _, label in METHODS[1:])]
+    head = "| scenario | " + " | ".join(f"{label} success %" for label in labels) + " | WoI / 29-DoF E_slip % |"
+    lines = [head, "|---|" + "---:|" * (len(labels) + 1)]
     for s in SCENARIOS:
         succ = [cell(rows[(m, s)]["E_succ"], rows[(m, s)]["E_succ_paper"]) for m, _ in METHODS]
+        succ.insert(1, cell(paper[s]["E_succ"], None))
         woi = rows[("woi", s)]
-        slip = cell(woi["E_slip"], woi["E_slip_paper"])
+        slip = f"{cell(woi['E_slip'], None)} / {cell(paper[s]['E_slip'], woi['E_slip_paper'])}"
         lines.append(f"| {scenario_label(s)} | " + " | ".join(succ) + f" | {slip} |")
     trial = [cell(rows[(m, "mu=1.0")]["T_trial"], rows[(m, "mu=1.0")]["T_trial_paper_table1"], " s")
              for m, _ in METHODS]
+    trial.insert(1, cell(paper["mu=1.0"]["T_trial"], None, " s"))
     lines.append("| T_trial on μ = 1.0 | " + " | ".join(trial) + " | |")
 
     def steps(m: str) -> str:
         return f"{meta[m]['env_steps'] / 1e6:.1f}M env steps"
 
-    (n,), (seed,) = episodes, seeds
     woi = meta["woi"]
     lines += ["", f"{n} episodes per scenario, seed {seed}; the paper's figure in brackets. WoI is "
-              f"`{Path(woi['checkpoint']).name}` (iteration {woi['iteration']}, {steps('woi')}), beside "
+              f"`{Path(woi['checkpoint']).name}` (iteration {woi['iteration']}, {steps('woi')}), WoI 29-DoF "
+              f"`{Path(paper_meta['checkpoint']).name}` (all 29 joints, {paper_meta['env_steps'] / 1e6:.1f}M env "
+              f"steps), beside "
               + ", ".join(f"`{Path(meta[m]['checkpoint']).name}` ({steps(m)})" for m, _ in METHODS[1:])
-              + ". Every metric of every method: `results/episodes_1000/table2.md`."]
+              + ". Every metric of every method: `results/episodes_1000/table2.md`; of the 29-DoF policy: "
+              f"`{(PAPER_POLICY / 'table2.md').relative_to(ROOT)}`."]
     return "\n".join(lines)
 
 
@@ -112,6 +129,8 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
     surfaces = {json.loads(line)["surface"] for line in REAL_PHOTOS.read_text().splitlines() if line.strip()}
     paper = {r["scenario"]: r for r in json.loads((PAPER_POLICY / "table2.json").read_text())["rows"]}
     paper_meta = json.loads((PAPER_POLICY / "results_woi.json").read_text())["metadata"]
+    p_stance = [paper[s]["T_stance_median"] for s in SCENARIOS]
+    p_slips = [paper[s]["E_slip"] for s in SCENARIOS]
     return "\n".join((
         f"- **Ice is below the paper**: {ice['E_succ']:.1f} / {step['E_succ']:.1f} % success on μ = 0.1 / 1.0 → 0.1 "
         f"against {ice['E_succ_paper']:g} / {step['E_succ_paper']:g} %, and a retrain is less sure: its last stage is "
@@ -129,12 +148,15 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
         f"(`--backend backbone`), reads them with MAE {min(held_out):.2f}–{max(held_out):.2f} (pooled "
         f"{loso['pooled_held_out_mae']:.2f}) against a target of 0.12 ([leave-one-source-out results]"
         "(data/real_photos/loso_results.md)); where unsure, the 1 Hz service passes a conservative μ.",
-        "- **Legs only, but for a first 29-DoF policy**: the `cpu` policies lock the arms and waist. "
-        "`paper_woi.pt` drives all 29 joints (the friction-aware cpu policy widened and continued on the `paper` "
-        f"physics on this CPU, {paper_meta['env_steps'] / 1e6:.1f}M env steps in all): "
-        f"{paper['mu=0.1']['E_succ']:.1f} / {paper['1.0->0.1']['E_succ']:.1f} % on μ = 0.1 / 1.0 → 0.1 and "
-        f"{paper['mu=1.0']['E_succ']:.1f} % on μ = 1.0 ({paper['mu=1.0']['n_episodes']} episodes), T_trial "
-        f"{paper['mu=1.0']['T_trial']:.1f} s on μ = 1.0 ([the record](docs/training/paper.md)).",
+        "- **The 29-DoF policy is near its targets, not at them**: `paper_woi.pt` drives all 29 joints (the "
+        "friction-aware cpu policy widened and continued on the `paper` physics on this CPU: "
+        f"{paper_meta['env_steps'] / 1e6:.1f}M env steps and {paper_meta['wall_seconds'] / 3600:.1f} h of training "
+        f"in all). Its estimator tracks μ (mean μ_est {paper['mu=0.1']['mu_est_mean']:.2f} on μ = 0.1 to "
+        f"{paper['mu=1.0']['mu_est_mean']:.2f} on 1.0), but it falls in {100 - paper['mu=0.1']['E_surv']:.1f} / "
+        f"{100 - paper['1.0->0.1']['E_surv']:.1f} % of episodes on μ = 0.1 / 1.0 → 0.1 and "
+        f"{100 - paper['mu=1.0']['E_surv']:.1f} % on μ = 1.0, reaches 5 m in {paper['mu=0.5']['T_trial']:.1f} s on "
+        f"μ = 0.5, and taps (median stance {min(p_stance):.2f}–{max(p_stance):.2f} s, E_slip "
+        f"{min(p_slips):.0f}–{max(p_slips):.0f} %) ([the record](docs/training/paper.md)).",
         "- **Not run on hardware**: the robot bridge is tested against a fake G1 over loopback DDS, Qwen2.5-VL-7B only "
         "as a tiny random config.",
     ))

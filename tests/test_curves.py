@@ -51,9 +51,9 @@ def test_csv_keeps_the_plotted_columns_to_six_digits(tmp_path):
     assert back[2]["wall_seconds"] == pytest.approx(1.0) and back[2]["mean_reward"] == 2.0
 
 
-def test_a_run_appends_one_curve_file_and_resume_drops_rows_past_its_checkpoint(tmp_path):
+def _two_iteration_run(tmp_path):
+    """A tiny legged_gym run of 2 iterations, a checkpoint each: its experiment and run dir."""
     from woi.configs.presets import experiment
-    from woi.rl.checkpoint import load_checkpoint
     from woi.rl.trainer import Trainer
 
     exp = experiment("cpu", "legged_gym")
@@ -62,6 +62,14 @@ def test_a_run_appends_one_curve_file_and_resume_drops_rows_past_its_checkpoint(
     trainer = Trainer(exp, run, quiet=True)
     trainer.learn(2)
     trainer.close()
+    return exp, run
+
+
+def test_a_run_appends_one_curve_file_and_resume_drops_rows_past_its_checkpoint(tmp_path):
+    from woi.rl.checkpoint import load_checkpoint
+    from woi.rl.trainer import Trainer
+
+    exp, run = _two_iteration_run(tmp_path)
     lines = (run / CURVE_FILE).read_text().splitlines()
     assert [json.loads(line)["iteration"] for line in lines] == [1, 2]     # appended, each row once
     sizes = [(run / "checkpoints" / f"model_{i:05d}.pt").stat().st_size for i in (1, 2)]
@@ -108,3 +116,31 @@ def test_window_means_skip_unreached_iterations():
     assert rows[1]["mean_episode_length"] == pytest.approx(745.0) and rows[1]["env_steps"] == 6144 * 100
     with pytest.raises(ValueError, match="window = 0"):
         window_means(history, [50], window=0)
+
+
+def test_a_resume_is_marked_and_rows_before_any_episode_ended_are_not_plotted(tmp_path):
+    from woi.rl.curve import restarts
+    rows = _history(6, 1.0)
+    rows[0]["mean_episode_length"] = rows[0]["mean_reward"] = 0.0        # a fresh run: not a restart
+    rows[3]["mean_episode_length"] = rows[4]["mean_episode_length"] = 0.0   # an unmarked resume at 4
+    assert restarts(rows) == [4]
+    rows[3]["mean_episode_length"] = 30.0
+    rows[5]["restart"] = 1                                               # a marked one
+    assert restarts(rows) == [5, 6]
+    back = load_history(write_curve_csv(rows, tmp_path / "c.csv"))
+    assert back[5]["restart"] == 1 and type(back[5]["restart"]) is int and "restart" not in back[4]
+    assert restarts(back) == [5, 6]
+    assert plot_curves({"run": rows}, tmp_path / "c.png").stat().st_size > 10_000
+
+
+def test_a_resumed_run_marks_its_first_row_and_spreads_its_episodes(tmp_path):
+    from woi.rl.trainer import Trainer
+
+    exp, run = _two_iteration_run(tmp_path)
+    resumed = Trainer(exp, run, resume=True, quiet=True)
+    assert (resumed.env.episode_length_buf == 0).all()          # a new env: every episode at its start
+    resumed.learn(1)
+    assert len(set(resumed.env.episode_length_buf.tolist())) > 2   # spread, not a wave of time-outs
+    resumed.learn(1)
+    resumed.close()
+    assert [r.get("restart") for r in load_history(run)] == [None, None, 1, None]

@@ -88,6 +88,7 @@ def _run_metadata(policy, path, cfg: EvalConfig, num_envs: int) -> dict:
     """What a results file records about its run: the checkpoint, its weights and the protocol."""
     return {"checkpoint": str(path), "preset": policy.exp.preset, "method": policy.exp.method,
             "env_steps": policy.checkpoint.get("env_steps"), "iteration": policy.checkpoint.get("iteration"),
+            "wall_seconds": policy.checkpoint.get("wall_seconds"),   # of training, the whole lineage
             "actor_sha256": policy.weights_sha256(), "eval": cfg.to_dict(),
             "num_envs": num_envs}   # the draw of each episode depends on it
 

@@ -31,10 +31,15 @@ PANELS = (
 LOG_PANELS = frozenset({"auxiliary loss (estimator / world-model MSE)"})
 X_AXES = {"env_steps": ("env steps (M)", lambda r: r["env_steps"] / 1e6),
           "hours": ("wall-clock hours", lambda r: r["wall_seconds"] / 3600)}
-# What a CSV curve keeps: the axes and every panel's columns (what `woi curves` plots and `--at` averages).
+# Set on a resumed run's first row: its envs all start over, so for an episode length its first episodes to end
+# are the short ones and the reward and length panels dip without the policy having got worse.
+RESTART_KEY = "restart"
+# Episode panels: an iteration before any episode ended logs 0 for them, which is no measurement.
+_EPISODE_KEYS = ("mean_reward", "mean_episode_length")
+# What a CSV curve keeps: the axes, every panel's columns (what `woi curves` plots and `--at` averages), restarts.
 CSV_COLUMNS = ("iteration", "env_steps", "wall_seconds",
-               *(k for keys, _ in PANELS for k in ((keys,) if isinstance(keys, str) else keys)))
-_INTEGER_COLUMNS = ("iteration", "env_steps")
+               *(k for keys, _ in PANELS for k in ((keys,) if isinstance(keys, str) else keys)), RESTART_KEY)
+_INTEGER_COLUMNS = ("iteration", "env_steps", RESTART_KEY)
 
 
 def append_curve(run_dir: str | Path, rows: list[dict]) -> None:
@@ -155,6 +160,17 @@ def window_means(history: list[dict], at: list[int], window: int = 50,
     return rows
 
 
+def restarts(history: list[dict]) -> list[int]:
+    """The iterations at which the run's envs all started over: a marked resume, or (curves written before
+    resumes were marked) the first of a run of rows where no episode had ended, after the first row."""
+    out = []
+    for prev, r in zip(history, history[1:]):
+        unmarked = r.get("mean_episode_length") == 0 and prev.get("mean_episode_length") != 0
+        if r.get(RESTART_KEY) or unmarked:
+            out.append(r["iteration"])
+    return out
+
+
 def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "env_steps", smooth: int = 1) -> Path:
     """Each run's curve in every panel, against `x` ("env_steps" or "hours"); a legend when there are several."""
     if x not in X_AXES:
@@ -166,21 +182,29 @@ def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "en
     x_label, x_of = X_AXES[x]
     fig = Figure(figsize=(12, 6.5), constrained_layout=True)
     axes = fig.subplots(2, 3).flatten()
+    labelled = False   # the resume line's legend entry, once
     for name, history in histories.items():
         for ax, (keys, _) in zip(axes, PANELS):
             keys = (keys,) if isinstance(keys, str) else keys   # the first key a method logs
             key = next((k for k in keys if history and k in history[-1]), keys[0])
-            pts = [(x_of(r), r[key]) for r in history if key in r]
+            pts = [(x_of(r), r[key]) for r in history
+                   if key in r and not (key in _EPISODE_KEYS and r.get("mean_episode_length") == 0)]
             if pts:
                 xs, ys = zip(*pts)
                 ax.plot(xs, _smoothed(list(ys), smooth), lw=0.8, label=name)
+        by_iteration = {r["iteration"]: r for r in history}
+        for it in restarts(history):
+            for ax in axes:
+                ax.axvline(x_of(by_iteration[it]), color="0.5", ls=":", lw=0.8,
+                           label=None if labelled or ax is not axes[0] else "resume: every env starts over")
+            labelled = True
     for ax, (_, label) in zip(axes, PANELS):
         ax.set_title(label, fontsize=10)
         ax.set_xlabel(x_label)
         if label in LOG_PANELS and ax.has_data():
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
-    if len(histories) > 1:
+    if len(histories) > 1 or any(restarts(h) for h in histories.values()):
         axes[0].legend(fontsize=8)
     ends = [f"{name}: {h[-1]['env_steps'] / 1e6:.1f}M steps, {h[-1]['wall_seconds'] / 3600:.2f} h"
             for name, h in histories.items() if h]

@@ -181,9 +181,10 @@ SHIPPED_LEGGED_GYM_CPU: tuple[Stage, ...] = (
 
 # The recipe of src/woi/checkpoints/paper_woi.pt, the first 29-DoF policy: cpu_woi_aware's 6400 fine-tuned 300
 # iterations on the cpu preset (speed cap 4 × μ, half the episodes on ice: results/aware_s0/ft4_06700.pt), widened
-# to the paper preset and continued with the same settings to 9000, then with yaw tracking doubled; its 9653 ships
-# (the run's end, stopped by its time limit). The first stage's overrides give the paper
-# preset what the widened checkpoint carries from the cpu run: its network, envs, PPO and reward settings.
+# to the paper preset and continued with the same settings to 9000, then with yaw tracking doubled; its 11850 ships
+# (the run's end, stopped by its time limit, and the best of its last checkpoints on ice). The first stage's
+# overrides give the paper preset what the widened checkpoint carries from the cpu run: its network, envs, PPO and
+# reward settings.
 SHIPPED_PAPER_WOI: tuple[Stage, ...] = (
     Stage(9000, ("env.num_envs=256", "train.ppo.num_learning_epochs=2", "train.ppo.entropy_coef=0.002",
                  "train.max_iterations=3000", *CPU_NETWORK_OVERRIDES, "env.observations.estimator_history_length=25",
@@ -192,7 +193,7 @@ SHIPPED_PAPER_WOI: tuple[Stage, ...] = (
                  "env.rewards.scales.tracking_ang_vel=1.5", "env.rewards.scales.contact=0.5",
                  "env.rewards.scales.feet_slip=-0.3", "env.rewards.scales.termination=-300"),
           "the cpu fine-tune's network, envs, PPO and rewards on the 29-DoF robot"),
-    Stage(9700, ("env.rewards.scales.tracking_ang_vel=3.0",), "yaw tracking x2: its ice falls were spin-outs"),
+    Stage(11850, ("env.rewards.scales.tracking_ang_vel=3.0",), "yaw tracking x2: its ice falls were spin-outs"),
 )
 
 SCHEDULES: dict[str, Schedule] = {
@@ -224,7 +225,7 @@ SCHEDULES: dict[str, Schedule] = {
         "on high friction, more falls everywhere)"),
     "shipped_paper_woi": Schedule(
         "paper", SHIPPED_PAPER_WOI,
-        "the shipped 29-DoF policy's recipe: a friction-aware cpu fine-tune widened to the paper preset, 6700 -> 9700",
+        "the shipped 29-DoF policy's recipe: a friction-aware cpu fine-tune widened to the paper preset, 6700 -> 11850",
         ships=("paper_woi.pt --method woi",), starts_at=6700,
         start_from="woi widen results/aware_s0/ft4_06700.pt --preset paper --run-dir RUN_DIR, then --resume"),
     "cpu_woi_from_wo_vlm": Schedule(

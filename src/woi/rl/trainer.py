@@ -34,7 +34,7 @@ from tqdm import tqdm
 
 from woi.envs.locomotion import LocomotionEnv
 from woi.rl.checkpoint import CHECKPOINT_VERSION, load_checkpoint, require_training_checkpoint, save_checkpoint
-from woi.rl.curve import AUX_LOSSES, append_curve, plot_curve, read_run_curve, reset_curve
+from woi.rl.curve import AUX_LOSSES, RESTART_KEY, append_curve, plot_curve, read_run_curve, reset_curve
 from woi.rl.experiment import Experiment, experiment_dict
 from woi.rl.ppo import AuxiliaryPPO
 from woi.utils.threads import all_cores, torch_threads
@@ -143,6 +143,7 @@ class Trainer:
         self.best_score = -math.inf       # of the periodic walking evaluation (train.eval_interval)
         self.lineage: list[dict] = []     # conversions this run went through (woi widen), oldest first
         self.interrupted = False          # the last learn() ended on Ctrl-C / SIGTERM
+        self._fresh_env = True            # every env at its episode's start: the next learn() spreads them
         self.evaluate = evaluate
         if resume:
             self._resume(checkpoint, restore_rng=not reseed)
@@ -268,9 +269,12 @@ class Trainer:
         alg.train_mode()
         if self.multi_gpu:
             alg.broadcast_parameters()
-        if self.iteration == 0:
-            # Spread the first episodes' ends over the episode length so resets don't come in waves.
+        restart = self._fresh_env
+        if restart:
+            # Spread the first episodes' ends over the episode length so resets don't come in waves: at a run's
+            # start and at a resume alike, since a resumed run's envs all start over too.
             env.episode_length_buf = torch.randint_like(env.episode_length_buf, high=env.max_episode_length)
+            self._fresh_env = False
         obs = env.get_observations()
         ep_reward = torch.zeros(env.num_envs)
         ep_length = torch.zeros(env.num_envs)
@@ -325,6 +329,9 @@ class Trainer:
                     **{f"loss/{k}": v for k, v in losses.items()},
                     **{k: sum(v) / len(v) for k, v in episode_logs.items()},
                 }
+                if restart and it > 0:   # a resume: the curve marks it (the first episodes to end are short ones)
+                    row[RESTART_KEY] = 1
+                restart = False
                 self.history.append(row)
                 for k, v in row.items():
                     if k != "iteration" and self.writer is not None:
