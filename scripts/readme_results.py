@@ -127,8 +127,7 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
     loso = json.loads(LOSO_BACKBONE.read_text())
     held_out = [fold["result"]["mae"] for fold in loso["folds"]]
     surfaces = {json.loads(line)["surface"] for line in REAL_PHOTOS.read_text().splitlines() if line.strip()}
-    paper = {r["scenario"]: r for r in json.loads((PAPER_POLICY / "table2.json").read_text())["rows"]}
-    paper_meta = json.loads((PAPER_POLICY / "results_woi.json").read_text())["metadata"]
+    paper, paper_meta = _load_paper_policy(ice["n_episodes"], protocol["seed"])
     p_stance = [paper[s]["T_stance_median"] for s in SCENARIOS]
     p_slips = [paper[s]["E_slip"] for s in SCENARIOS]
     return "\n".join((

@@ -21,13 +21,11 @@ from pathlib import Path
 
 import pytest
 
-import woi
 from woi.eval.config import EvalConfig
 from woi.eval.runner import evaluate_policy
-from woi.rl.checkpoint import SHIPPED_PAPER_POLICY
+from woi.rl.checkpoint import SHIPPED_PAPER_POLICY, SHIPPED_POLICY
 from woi.rl.policy import LoadedPolicy, load_policy
 
-SHIPPED = Path(woi.__file__).resolve().parent / "checkpoints" / "cpu_woi.pt"
 TABLE2 = Path(__file__).resolve().parents[1] / "results" / "episodes_1000" / "table2.json"
 
 FAST = {"mu=1.0": 95.0, "1.0->0.1": 85.0}
@@ -37,7 +35,7 @@ SLOW = {"mu=1.0": 96.0, "1.0->0.1": 88.0, "mu=0.1": 88.0}
 def _success(episodes: int, scenarios: tuple[str, ...], policy: LoadedPolicy | None = None) -> dict[str, float]:
     # Whatever the file's layout (full training state or weights only), load_policy is how every
     # command reads it.
-    policy = policy or load_policy(SHIPPED)
+    policy = policy or load_policy(SHIPPED_POLICY)
     cfg = EvalConfig(episodes=episodes, scenarios=scenarios, seed=0)
     runs = evaluate_policy(policy, cfg, num_envs=episodes, show_progress=False)
     return {name: run.metrics.summarize(name).E_succ for name, run in runs.items()}

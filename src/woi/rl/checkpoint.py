@@ -25,7 +25,7 @@ from woi.utils.safe_load import UnreadableData, load_data_only
 CHECKPOINT_VERSION = 2
 # The policy shipped with the package (cpu preset, WoI), trained on the project's 2-core machine.
 SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "checkpoints" / "cpu_woi.pt"
-# The first 29-DoF policy (paper preset), an intermediate short of the cpu one's walking targets on ice.
+# The 29-DoF policy (paper preset): the friction-aware cpu policy widened and trained on the paper physics.
 SHIPPED_PAPER_POLICY = SHIPPED_POLICY.with_name("paper_woi.pt")
 
 # What a policy keeps of a training checkpoint: enough to rebuild and run the actor, and to say which

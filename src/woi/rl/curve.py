@@ -36,6 +36,10 @@ X_AXES = {"env_steps": ("env steps (M)", lambda r: r["env_steps"] / 1e6),
 RESTART_KEY = "restart"
 # Episode panels: an iteration before any episode ended logs 0 for them, which is no measurement.
 _EPISODE_KEYS = ("mean_reward", "mean_episode_length")
+
+
+def _no_episode_ended(row: dict) -> bool:
+    return row.get("mean_episode_length") == 0
 # What a CSV curve keeps: the axes, every panel's columns (what `woi curves` plots and `--at` averages), restarts.
 CSV_COLUMNS = ("iteration", "env_steps", "wall_seconds",
                *(k for keys, _ in PANELS for k in ((keys,) if isinstance(keys, str) else keys)), RESTART_KEY)
@@ -165,7 +169,7 @@ def restarts(history: list[dict]) -> list[int]:
     resumes were marked) the first of a run of rows where no episode had ended, after the first row."""
     out = []
     for prev, r in zip(history, history[1:]):
-        unmarked = r.get("mean_episode_length") == 0 and prev.get("mean_episode_length") != 0
+        unmarked = _no_episode_ended(r) and not _no_episode_ended(prev)
         if r.get(RESTART_KEY) or unmarked:
             out.append(r["iteration"])
     return out
@@ -182,13 +186,13 @@ def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "en
     x_label, x_of = X_AXES[x]
     fig = Figure(figsize=(12, 6.5), constrained_layout=True)
     axes = fig.subplots(2, 3).flatten()
-    labelled = False   # the resume line's legend entry, once
+    labelled = False   # the resume line's legend entry, once: whether any run has a resume
     for name, history in histories.items():
         for ax, (keys, _) in zip(axes, PANELS):
             keys = (keys,) if isinstance(keys, str) else keys   # the first key a method logs
             key = next((k for k in keys if history and k in history[-1]), keys[0])
             pts = [(x_of(r), r[key]) for r in history
-                   if key in r and not (key in _EPISODE_KEYS and r.get("mean_episode_length") == 0)]
+                   if key in r and not (key in _EPISODE_KEYS and _no_episode_ended(r))]
             if pts:
                 xs, ys = zip(*pts)
                 ax.plot(xs, _smoothed(list(ys), smooth), lw=0.8, label=name)
@@ -204,7 +208,7 @@ def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "en
         if label in LOG_PANELS and ax.has_data():
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
-    if len(histories) > 1 or any(restarts(h) for h in histories.values()):
+    if len(histories) > 1 or labelled:
         axes[0].legend(fontsize=8)
     ends = [f"{name}: {h[-1]['env_steps'] / 1e6:.1f}M steps, {h[-1]['wall_seconds'] / 3600:.2f} h"
             for name, h in histories.items() if h]
