@@ -25,9 +25,9 @@ RESULTS = ROOT / "results" / "episodes_1000"
 AWARENESS = ROOT / "results" / "friction_awareness"
 LOSO_BACKBONE = ROOT / "data" / "real_photos" / "loso_backbone.json"   # scripts/loso_backbone.py
 REAL_PHOTOS = ROOT / "data" / "real_photos" / "manifest.jsonl"       # scripts/fetch_real_photos.py
-# The 29-DoF policy src/woi/checkpoints/paper_woi.pt (its recipe's 11850, the file evaluated): `woi eval CKPT
-# --preset paper --episodes 1000 --scenarios paper --num-envs 200 --out results/paper_ft4/eval1000_11850`.
-PAPER_POLICY = ROOT / "results" / "paper_ft4" / "eval1000_11850"
+# The 29-DoF policy src/woi/checkpoints/paper_woi.pt (its recipe's 13874; test_readme checks the actor's digest):
+# `woi eval CKPT --preset paper --episodes 1000 --scenarios paper --num-envs 200 --out PAPER_POLICY`.
+PAPER_POLICY = ROOT / "results" / "paper_ft4" / "eval1000_13874"
 README = ROOT / "README.md"
 BLOCKS = ("results", "limitations")   # <!-- NAME:begin --> … <!-- NAME:end --> in README.md
 
@@ -101,7 +101,7 @@ def render_table(results_dir: Path = RESULTS) -> str:
     woi = meta["woi"]
     lines += ["", f"{n} episodes per scenario, seed {seed}; the paper's figure in brackets. WoI is "
               f"`{Path(woi['checkpoint']).name}` (iteration {woi['iteration']}, {steps('woi')}), WoI 29-DoF "
-              f"`{Path(paper_meta['checkpoint']).name}` (all 29 joints, {paper_meta['env_steps'] / 1e6:.1f}M env "
+              f"`paper_woi.pt` (all 29 joints, {paper_meta['env_steps'] / 1e6:.1f}M env "
               f"steps), beside "
               + ", ".join(f"`{Path(meta[m]['checkpoint']).name}` ({steps(m)})" for m, _ in METHODS[1:])
               + ". Every metric of every method: `results/episodes_1000/table2.md`; of the 29-DoF policy: "
@@ -147,18 +147,49 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
         f"(`--backend backbone`), reads them with MAE {min(held_out):.2f}–{max(held_out):.2f} (pooled "
         f"{loso['pooled_held_out_mae']:.2f}) against a target of 0.12 ([leave-one-source-out results]"
         "(data/real_photos/loso_results.md)); where unsure, the 1 Hz service passes a conservative μ.",
-        "- **The 29-DoF policy is near its targets, not at them**: `paper_woi.pt` drives all 29 joints (the "
-        "friction-aware cpu policy widened and continued on the `paper` physics on this CPU: "
-        f"{paper_meta['env_steps'] / 1e6:.1f}M env steps and {paper_meta['wall_seconds'] / 3600:.1f} h of training "
-        f"in all). Its estimator tracks μ (mean μ_est {paper['mu=0.1']['mu_est_mean']:.2f} on μ = 0.1 to "
-        f"{paper['mu=1.0']['mu_est_mean']:.2f} on 1.0), but it falls in {100 - paper['mu=0.1']['E_surv']:.1f} / "
-        f"{100 - paper['1.0->0.1']['E_surv']:.1f} % of episodes on μ = 0.1 / 1.0 → 0.1 and "
-        f"{100 - paper['mu=1.0']['E_surv']:.1f} % on μ = 1.0, reaches 5 m in {paper['mu=0.5']['T_trial']:.1f} s on "
-        f"μ = 0.5, and taps (median stance {min(p_stance):.2f}–{max(p_stance):.2f} s, E_slip "
-        f"{min(p_slips):.0f}–{max(p_slips):.0f} %) ([the record](docs/training/paper.md)).",
+        _paper_bullet(paper, paper_meta, p_stance, p_slips),
         "- **Not run on hardware**: the robot bridge is tested against a fake G1 over loopback DDS, Qwen2.5-VL-7B only "
         "as a tiny random config.",
     ))
+
+
+# The 29-DoF policy's targets: success on ice, success elsewhere, T_trial where friction allows (5 m at 1 m/s).
+PAPER_ICE_CELLS, PAPER_ICE_SUCCESS, PAPER_SUCCESS = ("mu=0.1", "1.0->0.1"), 97.0, 99.5
+PAPER_FAST_CELLS, PAPER_T_TRIAL_S = ("mu=0.5", "mu=0.8", "mu=1.0"), 7.0
+
+
+def span(values: list[float], fmt: str) -> str:
+    """'a–b', or 'a' where every value rounds alike."""
+    low, high = format(min(values), fmt), format(max(values), fmt)
+    return low if low == high else f"{low}–{high}"
+
+
+def paper_shortfalls(paper: dict) -> list[str]:
+    """The 29-DoF policy's missed targets, each with its figure, in the table's scenario order."""
+    out = []
+    for s in SCENARIOS:
+        need = PAPER_ICE_SUCCESS if s in PAPER_ICE_CELLS else PAPER_SUCCESS
+        if paper[s]["E_succ"] < need:
+            out.append(f"{paper[s]['E_succ']:.1f} % success on {scenario_label(s)} against {need:g}")
+    out += [f"T_trial {paper[s]['T_trial']:.1f} s on {scenario_label(s)} against {PAPER_T_TRIAL_S:g}"
+            for s in PAPER_FAST_CELLS if paper[s]["T_trial"] > PAPER_T_TRIAL_S]
+    return out
+
+
+def _paper_bullet(paper: dict, paper_meta: dict, stance: list[float], slips: list[float]) -> str:
+    missed = paper_shortfalls(paper)
+    succ = [paper[s]["E_succ"] for s in SCENARIOS]
+    fast = [paper[s]["T_trial"] for s in PAPER_FAST_CELLS]
+    verdict = f"T_trial is {span(fast, '.1f')} s from μ = 0.5 and success {span(succ, '.1f')} % on every cell"
+    if missed:
+        verdict += f"; it misses {'a target' if len(missed) == 1 else f'{len(missed)} targets'}: {', '.join(missed)}"
+    return (f"- **The 29-DoF policy {'is near its targets, not at them' if missed else 'meets its targets but taps'}"
+            "**: `paper_woi.pt` drives all 29 joints (the friction-aware cpu policy widened and continued on the "
+            f"`paper` physics on this CPU: {paper_meta['env_steps'] / 1e6:.1f}M env steps and "
+            f"{paper_meta['wall_seconds'] / 3600:.1f} h of training in all). Its estimator tracks μ (mean μ_est "
+            f"{paper['mu=0.1']['mu_est_mean']:.2f} on μ = 0.1 to {paper['mu=1.0']['mu_est_mean']:.2f} on 1.0). "
+            f"{verdict}. It taps (median stance {span(stance, '.2f')} s, E_slip "
+            f"{span(slips, '.0f')} %) ([the record](docs/training/paper.md)).")
 
 
 def render(results_dir: Path = RESULTS) -> dict[str, str]:

@@ -34,6 +34,16 @@ def test_readme_figures_are_what_the_script_generates():
         "README.md's results are stale: run python scripts/readme_results.py"
 
 
+def test_the_29_dof_figures_are_of_the_shipped_file():
+    """The README's 29-DoF column names paper_woi.pt: the evaluated actor must be that file's, not a run's neighbour."""
+    import json
+
+    from woi.rl.checkpoint import SHIPPED_PAPER_POLICY
+    from woi.rl.policy import load_policy
+    meta = json.loads((_script().PAPER_POLICY / "results_woi.json").read_text())["metadata"]
+    assert meta["actor_sha256"] == load_policy(SHIPPED_PAPER_POLICY).weights_sha256()
+
+
 def test_check_mode_fails_on_a_stale_table(tmp_path, monkeypatch):
     script = _script()
     stale = README.read_text().replace("| μ = 0.1 | ", "| μ = 0.1 | 1", 1)

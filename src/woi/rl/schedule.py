@@ -181,8 +181,9 @@ SHIPPED_LEGGED_GYM_CPU: tuple[Stage, ...] = (
 
 # The recipe of src/woi/checkpoints/paper_woi.pt, the first 29-DoF policy: cpu_woi_aware's 6400 fine-tuned 300
 # iterations on the cpu preset (speed cap 4 × μ, half the episodes on ice: results/aware_s0/ft4_06700.pt), widened
-# to the paper preset and continued with the same settings to 9000, then with yaw tracking doubled; its 11850 ships
-# (the run's end, stopped by its time limit, and the best of its last checkpoints on ice). The first stage's
+# to the paper preset and continued with the same settings to 9000, then with yaw tracking doubled to 11850, then
+# with speed tracking raised too; its 13874 ships (the run's end, stopped by its time limit, and level with the best
+# of its last checkpoints on ice). The first stage's
 # overrides give the paper preset what the widened checkpoint carries from the cpu run: its network, envs, PPO and
 # reward settings.
 SHIPPED_PAPER_WOI: tuple[Stage, ...] = (
@@ -194,6 +195,7 @@ SHIPPED_PAPER_WOI: tuple[Stage, ...] = (
                  "env.rewards.scales.feet_slip=-0.3", "env.rewards.scales.termination=-300"),
           "the cpu fine-tune's network, envs, PPO and rewards on the 29-DoF robot"),
     Stage(11850, ("env.rewards.scales.tracking_ang_vel=3.0",), "yaw tracking x2: its ice falls were spin-outs"),
+    Stage(13874, ("env.rewards.scales.tracking_lin_vel=3.0",), "speed tracking x1.5: it walked 0.63 m/s on μ = 0.5"),
 )
 
 SCHEDULES: dict[str, Schedule] = {
@@ -225,7 +227,7 @@ SCHEDULES: dict[str, Schedule] = {
         "on high friction, more falls everywhere)"),
     "shipped_paper_woi": Schedule(
         "paper", SHIPPED_PAPER_WOI,
-        "the shipped 29-DoF policy's recipe: a friction-aware cpu fine-tune widened to the paper preset, 6700 -> 11850",
+        "the shipped 29-DoF policy's recipe: a friction-aware cpu fine-tune widened to the paper preset, 6700 -> 13874",
         ships=("paper_woi.pt --method woi",), starts_at=6700,
         start_from="woi widen results/aware_s0/ft4_06700.pt --preset paper --run-dir RUN_DIR, then --resume"),
     "cpu_woi_from_wo_vlm": Schedule(
