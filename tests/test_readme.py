@@ -44,6 +44,17 @@ def test_the_29_dof_figures_are_of_the_shipped_file():
     assert meta["actor_sha256"] == load_policy(SHIPPED_PAPER_POLICY).weights_sha256()
 
 
+def test_the_29_dof_limitation_names_each_missed_target():
+    script = _script()
+    paper, _ = script._load_paper_policy(1000, 0)
+    met = {s: dict(r, E_succ=100.0, T_trial=6.0) for s, r in paper.items()}
+    assert script.paper_shortfalls(met) == []
+    missed = met | {"mu=0.5": dict(met["mu=0.5"], E_succ=99.4, T_trial=7.1),
+                    "mu=0.1": dict(met["mu=0.1"], E_succ=97.0)}   # ice needs 97, not 99.5
+    assert script.paper_shortfalls(missed) == ["99.4 % success on μ = 0.5 against 99.5",
+                                               "T_trial 7.1 s on μ = 0.5 against 7"]
+
+
 def test_check_mode_fails_on_a_stale_table(tmp_path, monkeypatch):
     script = _script()
     stale = README.read_text().replace("| μ = 0.1 | ", "| μ = 0.1 | 1", 1)
