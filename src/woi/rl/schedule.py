@@ -182,9 +182,9 @@ SHIPPED_LEGGED_GYM_CPU: tuple[Stage, ...] = (
 # The recipe of src/woi/checkpoints/paper_woi.pt, the first 29-DoF policy: cpu_woi_aware's 6400 fine-tuned 300
 # iterations on the cpu preset (speed cap 4 × μ, half the episodes on ice: results/aware_s0/ft4_06700.pt), widened
 # to the paper preset and continued with the same settings to 9000, then with yaw tracking doubled to 11850, then
-# with speed tracking raised too; its 13874 ships (the run's end, stopped by its time limit, and level with the best
-# of its last checkpoints on ice). The first stage's overrides give the paper preset what the widened checkpoint
-# carries from the cpu run: its network, envs, PPO and reward settings.
+# with speed tracking raised too; its 13874 ships (the run's end, stopped by its time limit, within a point of the
+# best of its last checkpoints on ice and the fastest). The first stage's overrides give the paper preset what the
+# widened checkpoint carries from the cpu run: its network, envs, PPO and reward settings.
 SHIPPED_PAPER_WOI: tuple[Stage, ...] = (
     Stage(9000, ("env.num_envs=256", "train.ppo.num_learning_epochs=2", "train.ppo.entropy_coef=0.002",
                  "train.max_iterations=3000", *CPU_NETWORK_OVERRIDES, "env.observations.estimator_history_length=25",
