@@ -128,8 +128,6 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
     held_out = [fold["result"]["mae"] for fold in loso["folds"]]
     surfaces = {json.loads(line)["surface"] for line in REAL_PHOTOS.read_text().splitlines() if line.strip()}
     paper, paper_meta = _load_paper_policy(ice["n_episodes"], protocol["seed"])
-    p_stance = [paper[s]["T_stance_median"] for s in SCENARIOS]
-    p_slips = [paper[s]["E_slip"] for s in SCENARIOS]
     return "\n".join((
         f"- **Ice is below the paper**: {ice['E_succ']:.1f} / {step['E_succ']:.1f} % success on μ = 0.1 / 1.0 → 0.1 "
         f"against {ice['E_succ_paper']:g} / {step['E_succ_paper']:g} %, and a retrain is less sure: its last stage is "
@@ -147,7 +145,7 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
         f"(`--backend backbone`), reads them with MAE {min(held_out):.2f}–{max(held_out):.2f} (pooled "
         f"{loso['pooled_held_out_mae']:.2f}) against a target of 0.12 ([leave-one-source-out results]"
         "(data/real_photos/loso_results.md)); where unsure, the 1 Hz service passes a conservative μ.",
-        _paper_bullet(paper, paper_meta, p_stance, p_slips),
+        _paper_bullet(paper, paper_meta),
         "- **Not run on hardware**: the robot bridge is tested against a fake G1 over loopback DDS, Qwen2.5-VL-7B only "
         "as a tiny random config.",
     ))
@@ -176,9 +174,11 @@ def paper_shortfalls(paper: dict) -> list[str]:
     return out
 
 
-def _paper_bullet(paper: dict, paper_meta: dict, stance: list[float], slips: list[float]) -> str:
+def _paper_bullet(paper: dict, paper_meta: dict) -> str:
     missed = paper_shortfalls(paper)
     succ = [paper[s]["E_succ"] for s in SCENARIOS]
+    stance = [paper[s]["T_stance_median"] for s in SCENARIOS]
+    slips = [paper[s]["E_slip"] for s in SCENARIOS]
     fast = [paper[s]["T_trial"] for s in PAPER_FAST_CELLS]
     verdict = f"T_trial is {span(fast, '.1f')} s from μ = 0.5 and success {span(succ, '.1f')} % on every cell"
     if missed:

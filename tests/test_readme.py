@@ -3,6 +3,7 @@ scripts/readme_results.py writes, its two opening commands are the ones CI runs,
 documentation resolves."""
 
 import importlib.util
+import json
 import re
 from pathlib import Path
 
@@ -36,8 +37,6 @@ def test_readme_figures_are_what_the_script_generates():
 
 def test_the_29_dof_figures_are_of_the_shipped_file():
     """The README's 29-DoF column names paper_woi.pt: the evaluated actor must be that file's, not a run's neighbour."""
-    import json
-
     from woi.rl.checkpoint import SHIPPED_PAPER_POLICY
     from woi.rl.policy import load_policy
     meta = json.loads((_script().PAPER_POLICY / "results_woi.json").read_text())["metadata"]

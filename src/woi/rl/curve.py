@@ -40,6 +40,8 @@ _EPISODE_KEYS = ("mean_reward", "mean_episode_length")
 
 def _no_episode_ended(row: dict) -> bool:
     return row.get("mean_episode_length") == 0
+
+
 # What a CSV curve keeps: the axes, every panel's columns (what `woi curves` plots and `--at` averages), restarts.
 CSV_COLUMNS = ("iteration", "env_steps", "wall_seconds",
                *(k for keys, _ in PANELS for k in ((keys,) if isinstance(keys, str) else keys)), RESTART_KEY)
