@@ -25,9 +25,9 @@ RESULTS = ROOT / "results" / "episodes_1000"
 AWARENESS = ROOT / "results" / "friction_awareness"
 LOSO_BACKBONE = ROOT / "data" / "real_photos" / "loso_backbone.json"   # scripts/loso_backbone.py
 REAL_PHOTOS = ROOT / "data" / "real_photos" / "manifest.jsonl"       # scripts/fetch_real_photos.py
-# The 29-DoF policy src/woi/checkpoints/paper_woi.pt (its recipe's 13874; test_readme checks the actor's digest):
+# The 29-DoF policy src/woi/checkpoints/paper_woi.pt (its recipe's 15550; test_readme checks the actor's digest):
 # `woi eval CKPT --preset paper --episodes 1000 --scenarios paper --num-envs 200 --out PAPER_POLICY`.
-PAPER_POLICY = ROOT / "results" / "paper_ft4" / "eval1000_13874"
+PAPER_POLICY = ROOT / "results" / "paper_ft4" / "eval1000_15550"
 README = ROOT / "README.md"
 BLOCKS = ("results", "limitations")   # <!-- NAME:begin --> … <!-- NAME:end --> in README.md
 
