@@ -10,7 +10,14 @@ import pytest
 
 from woi.eval.metrics import ScenarioResult
 from woi.eval.scenarios import ScenarioError
-from woi.eval.selection import SelectionConfig, checkpoints_of, selection_score, speed_summary
+from woi.eval.selection import (
+    SelectionConfig,
+    checkpoints_of,
+    mean_trial_time,
+    rank_key,
+    selection_score,
+    speed_summary,
+)
 
 
 def result(name, succ, surv):
@@ -35,6 +42,24 @@ def test_speed_summary_tells_a_walk_from_a_creep():
     assert speed_summary(walk) == "8.0s/5.0m"
     creep = dataclasses.replace(walk, E_succ=0.0, T_trial=float("nan"), mean_distance=1.9)
     assert speed_summary(creep) == "n/a/1.9m"
+
+
+def test_a_tie_on_score_goes_to_the_quicker_walker_then_the_newer():
+    quick = {"a": dataclasses.replace(result("a", 98, 98), T_trial=6.6), "b": result("b", 100, 100)}
+    slow = {"a": dataclasses.replace(result("a", 98, 98), T_trial=6.9), "b": result("b", 100, 100)}
+    assert mean_trial_time(quick) == pytest.approx(7.3)
+    nowhere = {"a": dataclasses.replace(result("a", 0, 50), T_trial=float("nan"))}
+    assert mean_trial_time(nowhere) == float("inf")
+
+    def row(it, results):
+        return {"iteration": it, "score": selection_score(results), "mean T_trial s": mean_trial_time(results)}
+    rows = [row(16150, quick), row(16446, slow)]
+    assert max(rows, key=rank_key)["iteration"] == 16150
+    assert max([row(16150, slow), row(16446, slow)], key=rank_key)["iteration"] == 16446
+    assert max([row(1, quick), {"iteration": 2, "score": selection_score(quick), "mean T_trial s": None}],
+               key=rank_key)["iteration"] == 1
+    better = {"a": dataclasses.replace(result("a", 99, 99), T_trial=9.0), "b": result("b", 100, 100)}
+    assert max(rows + [row(15000, better)], key=rank_key)["iteration"] == 15000
 
 
 def test_checkpoints_of_lists_a_runs_numbered_checkpoints_in_order(tmp_path):
@@ -110,6 +135,7 @@ def test_woi_select_ranks_a_runs_checkpoints_and_averages_them(tmp_path):
     assert mean["checkpoints"] == 2
     assert mean["score"] == round(sum(r["score"] for r in got["rows"]) / 2, 2)
     assert got["best"]["score"] == max(r["score"] for r in got["rows"])
+    assert all(r["mean T_trial s"] is None or r["mean T_trial s"] > 0 for r in got["rows"])
     assert got["method_means"] == {}              # one run per method
 
     shutil.copytree(run, tmp_path / "run_b")      # a second run of the same method

@@ -75,6 +75,23 @@ class PeriodicSelection:
         return EvalReport(score, scalars, f"succ/surv %: {line}")
 
 
+def mean_trial_time(results: dict[str, ScenarioResult]) -> float:
+    """Mean T_trial (s) over the scenarios that had a success; inf when none had."""
+    times = [r.T_trial for r in results.values() if not math.isnan(r.T_trial)]
+    return sum(times) / len(times) if times else math.inf
+
+
+def rank_key(row: dict) -> tuple:
+    """`woi select`'s order: the higher score; at an equal score the quicker walker (the lower mean T_trial,
+    a speed target the score cannot see); then the newer checkpoint."""
+    trial = row["mean T_trial s"]
+    return row["score"], -(math.inf if trial is None else trial), row["iteration"] or 0
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None      # JSON has no infinity
+
+
 def speed_summary(result: ScenarioResult) -> str:
     """T_trial and mean distance, e.g. "11.9s/7.9m": a checkpoint that stands or creeps at ~0.1 m/s
     shows here even where it still survives."""
@@ -151,7 +168,8 @@ def _select(args: argparse.Namespace) -> int:
             rows.append({"checkpoint": str(path), "iteration": policy.checkpoint.get("iteration"),
                          "env_steps": policy.checkpoint.get("env_steps"), "score": round(score, 2),
                          **{f"{n} succ/surv": f"{r.E_succ:.0f}/{r.E_surv:.0f}" for n, r in results.items()},
-                         **{f"{n} T_trial/dist": speed_summary(r) for n, r in results.items()}})
+                         **{f"{n} T_trial/dist": speed_summary(r) for n, r in results.items()},
+                         "mean T_trial s": _finite_or_none(round(mean_trial_time(results), 2))})
             tqdm.write(" ".join(f"{k}={v}" for k, v in rows[-1].items()))
             bar.update()
         if len(paths) > 1:
@@ -162,7 +180,7 @@ def _select(args: argparse.Namespace) -> int:
     method_means = method_means_over_runs(by_method)
     for method, m in method_means.items():
         print(f"mean of method {method}: " + " ".join(f"{k}={v}" for k, v in m.items()))
-    best = max(rows, key=lambda r: (r["score"], r["iteration"] or 0))
+    best = max(rows, key=rank_key)
     print(f"best: {best['checkpoint']} (score {best['score']}; {cfg.episodes} episodes per scenario, seed {cfg.seed})")
     if args.json:
         Path(args.json).write_text(json.dumps({"config": vars(cfg) | {"scenarios": list(cfg.scenarios)},
