@@ -5,6 +5,7 @@ measured in the same run on the same preset, with the split between collection a
         [--set train.ppo.num_learning_epochs=3 ...]   # the same overrides as `woi train --set`
 
     python benchmarks/train_throughput.py --reference-method legged_gym   # and an MLP policy, same run
+    python benchmarks/train_throughput.py --preset paper --reference-preset cpu   # 29 DoF against the cpu robot
 
 Prints JSON; `ratio` = training steps/s ÷ bare env steps/s (target ≥ 0.6 on the cpu preset), the bare env stepped
 for a rollout's worth of steps after each training iteration, so that the machine's drift reaches both. Beside it, the
@@ -14,6 +15,8 @@ time (its CPU work spread perfectly over the cores). That bound is what no overl
 only less work per env step can. `--reference-method` measures a second method after the first, with the same
 preset, overrides and iterations, and prints its figures under `reference`: how much of the gap to the target is the
 policy network's (the LeggedGym-style MLP policy on the same trainer) rather than the training code's.
+`--reference-preset` does the same with a second preset (and the first method, unless `--reference-method` names
+another): what a robot's physics costs training, e.g. the 29-DoF `paper` preset against `cpu`.
 """
 
 from __future__ import annotations
@@ -98,14 +101,18 @@ def main() -> None:
     ap.add_argument("--method", default="woi")
     ap.add_argument("--reference-method", default=None, metavar="METHOD",
                     help="also measure this method (e.g. legged_gym) in the same run, after the first")
+    ap.add_argument("--reference-preset", default=None, metavar="PRESET",
+                    help="also measure this preset (e.g. cpu) in the same run, after the first")
     ap.add_argument("--num-envs", type=int, default=None)
     ap.add_argument("--iterations", type=int, default=3)
     ap.add_argument("--set", nargs="+", default=[], metavar="PATH=VALUE", help="config overrides, as woi train")
     args = ap.parse_args()
     result = measure(args.preset, args.method, args.set, args.num_envs, args.iterations)
-    if args.reference_method:
-        ref = measure(args.preset, args.reference_method, args.set, args.num_envs, args.iterations)
-        result["reference"] = {k: ref[k] for k in ("method", "train_env_steps_per_s", "bare_env_steps_per_s", "ratio",
+    if args.reference_method or args.reference_preset:
+        ref = measure(args.reference_preset or args.preset, args.reference_method or args.method, args.set,
+                      args.num_envs, args.iterations)
+        result["reference"] = {k: ref[k] for k in ("preset", "method", "num_envs", "train_env_steps_per_s",
+                                                   "bare_env_steps_per_s", "ratio",
                                                    "collection_s_per_iteration", "update_s_per_iteration",
                                                    "ratio_if_no_core_idled")}
         result["train_rate_vs_reference"] = round(result["train_env_steps_per_s"] / ref["train_env_steps_per_s"], 3)

@@ -18,6 +18,8 @@ import math
 import sys
 from pathlib import Path
 
+from woi.eval.metrics import FALL_CAUSES
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results" / "episodes_1000"
 # The shipped policy's friction-awareness and gait figures (mean μ_est, median stance, forward speed), written by
@@ -25,9 +27,12 @@ RESULTS = ROOT / "results" / "episodes_1000"
 AWARENESS = ROOT / "results" / "friction_awareness"
 LOSO_BACKBONE = ROOT / "data" / "real_photos" / "loso_backbone.json"   # scripts/loso_backbone.py
 REAL_PHOTOS = ROOT / "data" / "real_photos" / "manifest.jsonl"       # scripts/fetch_real_photos.py
-# The 29-DoF policy src/woi/checkpoints/paper_woi.pt (its recipe's 15550; test_readme checks the actor's digest):
+# The 29-DoF policy src/woi/checkpoints/paper_woi.pt (its recipe's 16150; test_readme checks the actor's digest):
 # `woi eval CKPT --preset paper --episodes 1000 --scenarios paper --num-envs 200 --out PAPER_POLICY`.
-PAPER_POLICY = ROOT / "results" / "paper_ft4" / "eval1000_15550"
+PAPER_POLICY = ROOT / "results" / "paper_ft4" / "eval1000_16150"
+# The same file pushed (`--push 5 0.5 --scenarios mu=1.0 --episodes 300 --seed 1 --out PAPER_PUSH`): a G1 owner's
+# question that the paper's suite does not ask.
+PAPER_PUSH = ROOT / "results" / "paper_ft4" / "eval300_16150_push_seed1"
 README = ROOT / "README.md"
 BLOCKS = ("results", "limitations")   # <!-- NAME:begin --> … <!-- NAME:end --> in README.md
 
@@ -128,6 +133,7 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
     held_out = [fold["result"]["mae"] for fold in loso["folds"]]
     surfaces = {json.loads(line)["surface"] for line in REAL_PHOTOS.read_text().splitlines() if line.strip()}
     paper, paper_meta = _load_paper_policy(ice["n_episodes"], protocol["seed"])
+    push = json.loads((PAPER_PUSH / "results_woi.json").read_text())
     return "\n".join((
         f"- **Ice is below the paper**: {ice['E_succ']:.1f} / {step['E_succ']:.1f} % success on μ = 0.1 / 1.0 → 0.1 "
         f"against {ice['E_succ_paper']:g} / {step['E_succ_paper']:g} %, and a retrain is less sure: its last stage is "
@@ -145,7 +151,7 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
         f"(`--backend backbone`), reads them with MAE {min(held_out):.2f}–{max(held_out):.2f} (pooled "
         f"{loso['pooled_held_out_mae']:.2f}) against a target of 0.12 ([leave-one-source-out results]"
         "(data/real_photos/loso_results.md)); where unsure, the 1 Hz service passes a conservative μ.",
-        _paper_bullet(paper, paper_meta),
+        _paper_bullet(paper, paper_meta, push),
         "- **Not run on hardware**: the robot bridge is tested against a fake G1 over loopback DDS, Qwen2.5-VL-7B only "
         "as a tiny random config.",
     ))
@@ -174,7 +180,20 @@ def paper_shortfalls(paper: dict) -> list[str]:
     return out
 
 
-def _paper_bullet(paper: dict, paper_meta: dict) -> str:
+def push_sentence(push: dict) -> str:
+    """How often the pushed policy stayed up, per scenario, and the push: from a `woi eval --push` results file."""
+    cfg = push["metadata"]["eval"]
+    rows = push["results"]["woi"]
+    stays = ", ".join(f"{r['E_surv']:.1f} % on {scenario_label(s)}" for s, r in rows.items())
+    n = {r["n_episodes"] for r in rows.values()}.pop()
+    causes = {c: sum(r[f"E_fall_{c}"] for r in rows.values()) for c in FALL_CAUSES}
+    worst = max(causes, key=causes.get)
+    fell = f", its falls mostly {worst.replace('_', ' ')}s" if causes[worst] > 0 else ""
+    return (f"Pushed {cfg['push_max_vel']:g} m/s every {cfg['push_interval_s']:g} s it stays up in {stays} "
+            f"({n} episodes){fell}")
+
+
+def _paper_bullet(paper: dict, paper_meta: dict, push: dict) -> str:
     missed = paper_shortfalls(paper)
     succ = [paper[s]["E_succ"] for s in SCENARIOS]
     stance = [paper[s]["T_stance_median"] for s in SCENARIOS]
@@ -188,7 +207,7 @@ def _paper_bullet(paper: dict, paper_meta: dict) -> str:
             f"`paper` physics on this CPU: {paper_meta['env_steps'] / 1e6:.1f}M env steps and "
             f"{paper_meta['wall_seconds'] / 3600:.1f} h of training in all). Its estimator tracks μ (mean μ_est "
             f"{paper['mu=0.1']['mu_est_mean']:.2f} on μ = 0.1 to {paper['mu=1.0']['mu_est_mean']:.2f} on 1.0). "
-            f"{verdict}. It taps (median stance {span(stance, '.2f')} s, E_slip "
+            f"{verdict}. {push_sentence(push)}. It taps (median stance {span(stance, '.2f')} s, E_slip "
             f"{span(slips, '.0f')} %) ([the record](docs/training/paper.md)).")
 
 

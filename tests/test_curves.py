@@ -7,7 +7,16 @@ import sys
 import pytest
 
 from woi.rl.checkpoint import CheckpointError
-from woi.rl.curve import CURVE_FILE, _smoothed, append_curve, load_history, plot_curves, window_means, write_curve_csv
+from woi.rl.curve import (
+    CURVE_FILE,
+    _smoothed,
+    append_curve,
+    load_history,
+    panel_title,
+    plot_curves,
+    window_means,
+    write_curve_csv,
+)
 
 
 def _history(n: int, rate: float) -> list[dict]:
@@ -94,6 +103,12 @@ def test_overlay_writes_png_and_rejects_bad_axes(tmp_path):
         plot_curves(runs, tmp_path / "d.png", x="iterations")
     with pytest.raises(ValueError, match="smooth = 0"):
         plot_curves(runs, tmp_path / "d.png", smooth=0)
+
+
+def test_a_constant_panel_names_its_value_in_the_title():
+    assert panel_title("lowest μ in the draw", {0.1}) == "lowest μ in the draw: 0.1 throughout"
+    assert panel_title("lowest μ in the draw", {0.1, 0.6}) == "lowest μ in the draw"
+    assert panel_title("env steps / s", set()) == "env steps / s"     # a panel no run logged
 
 
 def test_cli_needs_one_label_per_run(tmp_path):

@@ -39,8 +39,11 @@ def test_the_29_dof_figures_are_of_the_shipped_file():
     """The README's 29-DoF column names paper_woi.pt: the evaluated actor must be that file's, not a run's neighbour."""
     from woi.rl.checkpoint import SHIPPED_PAPER_POLICY
     from woi.rl.policy import load_policy
-    meta = json.loads((_script().PAPER_POLICY / "results_woi.json").read_text())["metadata"]
-    assert meta["actor_sha256"] == load_policy(SHIPPED_PAPER_POLICY).weights_sha256()
+    shipped = load_policy(SHIPPED_PAPER_POLICY).weights_sha256()
+    for folder in (_script().PAPER_POLICY, _script().PAPER_PUSH):
+        meta = json.loads((folder / "results_woi.json").read_text())["metadata"]
+        assert meta["actor_sha256"] == shipped, folder
+    assert meta["eval"]["push_interval_s"] > 0 and meta["eval"]["push_max_vel"] > 0   # PAPER_PUSH was pushed
 
 
 def test_the_29_dof_limitation_names_each_missed_target():

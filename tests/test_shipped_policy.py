@@ -62,7 +62,7 @@ def test_shipped_policy_walks_at_200_episodes():
 
 @pytest.mark.slow
 def test_29_dof_policy_drives_every_joint_and_walks_on_high_friction():
-    # 100 % on μ = 1.0 at 1000 episodes (results/paper_ft4/eval1000_15550): under 45 of 50 has P < 1e-5 at p = 0.97.
+    # 99.9 % on μ = 1.0 at 1000 episodes (results/paper_ft4/eval1000_16150): under 45 of 50 has P < 1e-5 at p = 0.97.
     policy = load_policy(SHIPPED_PAPER_POLICY)   # the 29-DoF policy (docs/training/paper.md)
     assert policy.exp.preset == "paper" and len(policy.exp.env.scene.actuated_joints) == 29
     success = _success(50, ("mu=1.0",), policy)

@@ -47,10 +47,22 @@ def test_throughput_benchmark_measures_the_reference_method_in_the_same_run():
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(proc.stdout)
     assert result["method"] == "woi" and result["steps_per_iteration"] == 32
-    assert result["reference"]["method"] == "legged_gym"
+    assert result["reference"]["method"] == "legged_gym" and result["reference"]["preset"] == "cpu"
     assert result["ratio"] > 0 and result["reference"]["ratio"] > 0
     assert result["train_rate_vs_reference"] == pytest.approx(
         result["train_env_steps_per_s"] / result["reference"]["train_env_steps_per_s"], abs=2e-3)
+
+
+def test_throughput_benchmark_measures_a_reference_preset_with_the_same_method():
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "train_throughput.py"
+    proc = subprocess.run([sys.executable, str(script), "--preset", "cpu_waist", "--num-envs", "8", "--iterations", "1",
+                           "--reference-preset", "cpu", "--set", "train.num_steps_per_env=4"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout)
+    assert (result["preset"], result["method"]) == ("cpu_waist", "woi")
+    assert (result["reference"]["preset"], result["reference"]["method"]) == ("cpu", "woi")
+    assert result["reference"]["train_env_steps_per_s"] > 0
 
 
 def test_checkpoint_rejects_another_preset(tmp_path):

@@ -177,6 +177,11 @@ def restarts(history: list[dict]) -> list[int]:
     return out
 
 
+def panel_title(label: str, values: set) -> str:
+    """A constant panel (a curriculum left off) says so in its title, not on an axis zoomed to ±0.5 %."""
+    return f"{label}: {next(iter(values)):g} throughout" if len(values) == 1 else label
+
+
 def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "env_steps", smooth: int = 1) -> Path:
     """Each run's curve in every panel, against `x` ("env_steps" or "hours"); a legend when there are several."""
     if x not in X_AXES:
@@ -189,6 +194,7 @@ def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "en
     fig = Figure(figsize=(12, 6.5), constrained_layout=True)
     axes = fig.subplots(2, 3).flatten()
     labelled = False   # the resume line's legend entry, once: whether any run has a resume
+    panel_ys: list[set] = [set() for _ in PANELS]   # each panel's values over every run: is it constant?
     for name, history in histories.items():
         for ax, (keys, _) in zip(axes, PANELS):
             keys = (keys,) if isinstance(keys, str) else keys   # the first key a method logs
@@ -198,14 +204,15 @@ def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "en
             if pts:
                 xs, ys = zip(*pts)
                 ax.plot(xs, _smoothed(list(ys), smooth), lw=0.8, label=name)
+                panel_ys[list(axes).index(ax)].update(ys)
         by_iteration = {r["iteration"]: r for r in history}
         for it in restarts(history):
             for ax in axes:
                 ax.axvline(x_of(by_iteration[it]), color="0.5", ls=":", lw=0.8,
                            label=None if labelled or ax is not axes[0] else "resume: every env starts over")
             labelled = True
-    for ax, (_, label) in zip(axes, PANELS):
-        ax.set_title(label, fontsize=10)
+    for ax, (_, label), ys in zip(axes, PANELS, panel_ys):
+        ax.set_title(panel_title(label, ys), fontsize=10)
         ax.set_xlabel(x_label)
         if label in LOG_PANELS and ax.has_data():
             ax.set_yscale("log")

@@ -182,8 +182,8 @@ SHIPPED_LEGGED_GYM_CPU: tuple[Stage, ...] = (
 # The recipe of src/woi/checkpoints/paper_woi.pt, the first 29-DoF policy: cpu_woi_aware's 6400 fine-tuned 300
 # iterations on the cpu preset (speed cap 4 × μ, half the episodes on ice: results/aware_s0/ft4_06700.pt), widened
 # to the paper preset and continued with the same settings to 9000, then with yaw tracking doubled to 11850, then
-# with speed tracking raised too to 14390, then with both tracking terms at 4.0 to 15645; its 15550 ships (`woi
-# select`'s pick of the last stage's last checkpoints). The first stage's overrides give the paper preset what the
+# with speed tracking raised too to 14390, then with both tracking terms at 4.0 to 16150, which ships (`woi
+# select`'s pick of the last stage's checkpoints). The first stage's overrides give the paper preset what the
 # widened checkpoint carries from the cpu run: its network, envs, PPO and reward settings.
 SHIPPED_PAPER_WOI: tuple[Stage, ...] = (
     Stage(9000, ("env.num_envs=256", "train.ppo.num_learning_epochs=2", "train.ppo.entropy_coef=0.002",
@@ -195,7 +195,7 @@ SHIPPED_PAPER_WOI: tuple[Stage, ...] = (
           "the cpu fine-tune's network, envs, PPO and rewards on the 29-DoF robot"),
     Stage(11850, ("env.rewards.scales.tracking_ang_vel=3.0",), "yaw tracking x2: its ice falls were spin-outs"),
     Stage(14390, ("env.rewards.scales.tracking_lin_vel=3.0",), "speed tracking x1.5: it walked 0.63 m/s on μ = 0.5"),
-    Stage(15645, ("env.rewards.scales.tracking_ang_vel=4.0", "env.rewards.scales.tracking_lin_vel=4.0"),
+    Stage(16150, ("env.rewards.scales.tracking_ang_vel=4.0", "env.rewards.scales.tracking_lin_vel=4.0"),
           "both tracking terms x4/3: staying up pays more, at the same speed-to-yaw balance"),
 )
 
@@ -229,7 +229,7 @@ SCHEDULES: dict[str, Schedule] = {
     "shipped_paper_woi": Schedule(
         "paper", SHIPPED_PAPER_WOI,
         "the shipped 29-DoF policy's recipe: a friction-aware cpu fine-tune widened to the paper preset, "
-        "6700 -> 15645 (its 15550 ships)",
+        "6700 -> 16150",
         ships=("paper_woi.pt --method woi",), starts_at=6700,
         start_from="woi widen results/aware_s0/ft4_06700.pt --preset paper --run-dir RUN_DIR, then --resume"),
     "cpu_woi_from_wo_vlm": Schedule(
