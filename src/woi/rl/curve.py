@@ -196,7 +196,7 @@ def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "en
     labelled = False   # the resume line's legend entry, once: whether any run has a resume
     panel_ys: list[set] = [set() for _ in PANELS]   # each panel's values over every run: is it constant?
     for name, history in histories.items():
-        for ax, (keys, _) in zip(axes, PANELS):
+        for ax, (keys, _), seen in zip(axes, PANELS, panel_ys):
             keys = (keys,) if isinstance(keys, str) else keys   # the first key a method logs
             key = next((k for k in keys if history and k in history[-1]), keys[0])
             pts = [(x_of(r), r[key]) for r in history
@@ -204,7 +204,7 @@ def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "en
             if pts:
                 xs, ys = zip(*pts)
                 ax.plot(xs, _smoothed(list(ys), smooth), lw=0.8, label=name)
-                panel_ys[list(axes).index(ax)].update(ys)
+                seen.update(ys)
         by_iteration = {r["iteration"]: r for r in history}
         for it in restarts(history):
             for ax in axes:
