@@ -15,9 +15,9 @@ mkdir -p "$OUT" results
 # --force: regenerating is this script's purpose (woi eval alone keeps another checkpoint's results)
 # shellcheck disable=SC2086
 woi eval $CKPTS --episodes "$EPISODES" --scenarios paper --num-envs "$NUM_ENVS" --out "$OUT" --force ${THREADS:+--threads "$THREADS"}
-for ck in $CKPTS; do   # training curves (always in results/): training_curve.png (WoI), training_curve_<method>.png
+for ck in $CKPTS; do   # training curves: WoI's from-scratch run (to 6400; its two fine-tunes kept none), training_curve_<method>.png
   m=$(basename "$ck" .pt); m=${m#cpu_}
-  if [ "$m" = woi ]; then png=results/training_curve.png; else png="results/training_curve_$m.png"; fi
+  if [ "$m" = woi ]; then png=results/aware_s0/training_curve.png; else png="results/training_curve_$m.png"; fi
   # a shipped policy holds no curve: its curve is the CSV beside the figure (woi slim --curve-csv)
   woi curves "${png%.png}.csv" -o "$png" --labels "cpu/$m"
 done

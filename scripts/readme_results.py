@@ -21,10 +21,8 @@ from pathlib import Path
 from woi.eval.metrics import FALL_CAUSES
 
 ROOT = Path(__file__).resolve().parents[1]
+# Every shipped policy on the paper's suite; WoI's row is src/woi/checkpoints/cpu_woi.pt (test_readme checks it).
 RESULTS = ROOT / "results" / "episodes_1000"
-# The shipped policy's friction-awareness and gait figures (mean μ_est, median stance, forward speed), written by
-# `woi eval --episodes 100 --num-envs 100 --scenarios uniform "1.0->0.1" --out results/friction_awareness`.
-AWARENESS = ROOT / "results" / "friction_awareness"
 LOSO_BACKBONE = ROOT / "data" / "real_photos" / "loso_backbone.json"   # scripts/loso_backbone.py
 REAL_PHOTOS = ROOT / "data" / "real_photos" / "manifest.jsonl"       # scripts/fetch_real_photos.py
 # The 29-DoF policy src/woi/checkpoints/paper_woi.pt (its recipe's 16150; test_readme checks the actor's digest):
@@ -105,7 +103,7 @@ def render_table(results_dir: Path = RESULTS) -> str:
 
     woi = meta["woi"]
     lines += ["", f"{n} episodes per scenario, seed {seed}; the paper's figure in brackets. WoI is "
-              f"`{Path(woi['checkpoint']).name}` (iteration {woi['iteration']}, {steps('woi')}), WoI 29-DoF "
+              f"`cpu_woi.pt` (iteration {woi['iteration']}, {steps('woi')}), WoI 29-DoF "
               f"`paper_woi.pt` (all 29 joints, {paper_meta['env_steps'] / 1e6:.1f}M env "
               f"steps), beside "
               + ", ".join(f"`{Path(meta[m]['checkpoint']).name}` ({steps(m)})" for m, _ in METHODS[1:])
@@ -118,17 +116,10 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
     rows, meta = _load(results_dir)
     woi = {s: rows[("woi", s)] for s in SCENARIOS}
     protocol = meta["woi"]["eval"]
-    seconds = protocol["thresholds"]["episode_steps"] / protocol["thresholds"]["control_hz"]
-    speeds = [r["mean_distance"] / seconds for r in woi.values()]
-    trials = [r["T_trial"] for r in woi.values()]
     slips = [r["E_slip"] for r in woi.values()]
     paper_slips = [r["E_slip_paper"] for r in woi.values() if r["E_slip_paper"] is not None]
-    ice, step = woi["mu=0.1"], woi["1.0->0.1"]
-    aware = {r["scenario"]: r for r in json.loads((AWARENESS / "table2.json").read_text())["rows"]
-             if r["method"] == "woi" and r["scenario"].startswith("mu=")}
-    mus = [float(name[3:]) for name in aware]
-    est = [r["mu_est_mean"] for r in aware.values()]
-    stance = [r["T_stance_median"] for r in aware.values()]
+    stance = [r["T_stance_median"] for r in woi.values()]
+    ice, step, grip = woi["mu=0.1"], woi["1.0->0.1"], woi["mu=1.0"]
     loso = json.loads(LOSO_BACKBONE.read_text())
     held_out = [fold["result"]["mae"] for fold in loso["folds"]]
     surfaces = {json.loads(line)["surface"] for line in REAL_PHOTOS.read_text().splitlines() if line.strip()}
@@ -138,13 +129,13 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
         f"- **Ice is below the paper**: {ice['E_succ']:.1f} / {step['E_succ']:.1f} % success on μ = 0.1 / 1.0 → 0.1 "
         f"against {ice['E_succ_paper']:g} / {step['E_succ_paper']:g} %, and a retrain is less sure: its last stage is "
         "a draw, so pick among its checkpoints with `woi select`.",
-        f"- **Not yet friction-aware in how it walks**: its estimator reads μ_est {min(est):.2f}–{max(est):.2f} on "
-        f"every μ from {min(mus):.1f} to {max(mus):.1f} (its last stage trains on ice alone; "
-        "[what makes it track](docs/training/estimator.md)), and it walks the same slow, tapping ice gait "
-        f"everywhere: {min(speeds):.2f}–{max(speeds):.2f} m/s when told {protocol['command'][0]:g} m/s (T_trial "
-        f"{min(trials):.1f}–{max(trials):.1f} s against {woi['mu=1.0']['T_trial_paper_table1']:g} s), median stance "
-        f"{min(stance):.2f}–{max(stance):.2f} s, E_slip {min(slips):.0f}–{max(slips):.0f} % against "
-        f"{min(paper_slips):g}–{max(paper_slips):g} %.",
+        f"- **Friction-aware, but it taps**: its estimator tracks the floor (mean μ_est {ice['mu_est_mean']:.2f} on "
+        f"μ = 0.1 to {grip['mu_est_mean']:.2f} on 1.0) and it walks faster where friction allows "
+        f"({ice['v_forward']:.2f} m/s on μ = 0.1 to {grip['v_forward']:.2f} on 1.0 when told "
+        f"{protocol['command'][0]:g} m/s; T_trial {grip['T_trial']:.1f} s on μ = 1.0 against "
+        f"{grip['T_trial_paper_table1']:g} s), on a tapping gait: median stance {span(stance, '.2f')} s, E_slip "
+        f"{span(slips, '.0f')} % against {min(paper_slips):g}–{max(paper_slips):g} % "
+        "([the record](docs/training/estimator.md)).",
         f"- **The light predictors are not yet real-world sensors**: real photos cover {len(surfaces)} of the 10 "
         "surfaces, and on "
         "photo sources they never trained on both miss every target; the better, a frozen ImageNet backbone "

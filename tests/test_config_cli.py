@@ -200,9 +200,10 @@ def test_config_show_prints_the_resolved_config_of_a_checkpoint_a_run_dir_and_a_
     from woi.rl.policy import experiment_from_checkpoint
     rc, out, err = run(capsys, "config", "show", str(SHIPPED_POLICY))
     assert rc == 0, err
-    want = json.loads(json.dumps(experiment_dict(experiment_from_checkpoint(load_checkpoint(SHIPPED_POLICY)))))
+    shipped = load_checkpoint(SHIPPED_POLICY)
+    want = json.loads(json.dumps(experiment_dict(experiment_from_checkpoint(shipped))))
     assert json.loads(out) == want
-    assert "iteration 6400" in err
+    assert f"iteration {shipped['iteration']}, {shipped['env_steps']} env steps" in err
     _, _, err = run(capsys, "config", "show", str(SHIPPED_POLICY.parent / "cpu_wo_vlm.pt"))
     assert "not in the saved config, so the code's defaults: env.friction.p_ice" in err
     # a run dir before its first checkpoint: its newest stage config

@@ -45,8 +45,9 @@ def test_history_from_run_dir_curve_files_and_checkpoints(tmp_path):
     # a shipped policy holds no curve; its curve is kept beside its figure in results/
     with pytest.raises(CheckpointError, match="holds no training curve"):
         load_history("src/woi/checkpoints/cpu_woi.pt")
-    shipped = load_history("results/training_curve.csv")
-    assert len(shipped) == 6400 and shipped[-1]["iteration"] == 6400 and shipped[-1]["env_steps"] == 39_321_600
+    # the shipped WoI's from-scratch run to 6400, every 5th iteration (its two short fine-tune stages kept none)
+    shipped = load_history("results/aware_s0/training_curve.csv")
+    assert len(shipped) == 1281 and shipped[-1]["iteration"] == 6400 and shipped[-1]["env_steps"] == 39_321_600
     assert {"mean_reward", "loss/estimator_mse", "Curriculum/mu_low", "wall_seconds"} <= set(shipped[-1])
 
 

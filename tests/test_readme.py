@@ -35,6 +35,14 @@ def test_readme_figures_are_what_the_script_generates():
         "README.md's results are stale: run python scripts/readme_results.py"
 
 
+def test_the_woi_column_is_the_shipped_cpu_policy():
+    """The README's WoI column names cpu_woi.pt: the evaluated actor must be that file's."""
+    from woi.rl.checkpoint import SHIPPED_POLICY
+    from woi.rl.policy import load_policy
+    meta = json.loads((_script().RESULTS / "results_woi.json").read_text())["metadata"]
+    assert meta["actor_sha256"] == load_policy(SHIPPED_POLICY).weights_sha256()
+
+
 def test_the_29_dof_figures_are_of_the_shipped_file():
     """The README's 29-DoF column names paper_woi.pt: the evaluated actor must be that file's, not a run's neighbour."""
     from woi.rl.checkpoint import SHIPPED_PAPER_POLICY

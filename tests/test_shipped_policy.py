@@ -5,12 +5,12 @@ The evaluation is the paper's protocol (woi.eval.runner, 1000 control steps, 5 m
 episodes. Each threshold sits under the 1000-episode figure of results/episodes_1000/table2.json (the
 README's table) by enough that the binomial spread of a short run cannot fail it by chance: with success
 probability p, a run of n episodes falls under k successes with probability P(X < k | n, p). We take p a
-point under the README's figure (on ice the lower of the two evaluation seeds, 93.7 %):
+point under the README's figure (99.7 % on μ = 1.0, 94.9 % on 1.0 → 0.1, 93.6 % on μ = 0.1):
 
-- fast, n = 100: μ = 1.0 ≥ 95 % (p = 0.99: P = 5e-4; 1e-9 at the measured 0.999);
-  1.0 → 0.1 ≥ 85 % (p = 0.937: P = 5e-4; 7e-5 at the measured 0.947).
-- slow, n = 200: μ = 1.0 ≥ 96 % (p = 0.99: P = 2e-4; 1e-12 at 0.999); 1.0 → 0.1 and μ = 0.1 ≥ 88 %
-  (p = 0.937: P = 9e-4; 7e-5 at 0.947 and 0.950).
+- fast, n = 100: μ = 1.0 ≥ 95 % (p = 0.987: P = 2e-3; 7e-7 at the measured 0.997);
+  1.0 → 0.1 ≥ 85 % (p = 0.939: P = 4e-4; 5e-5 at the measured 0.949).
+- slow, n = 200: μ = 1.0 ≥ 96 % (p = 0.987: P = 1e-3; 1e-8 at 0.997); 1.0 → 0.1 ≥ 88 % (p = 0.939: P = 6e-4)
+  and μ = 0.1 ≥ 88 % (p = 0.926: P = 7e-3; 1e-3 at the measured 0.936).
 
 A policy that falls or stands still (what a broken observation or a wrong joint order gives) scores
 near 0 and fails every one of them.

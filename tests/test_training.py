@@ -286,7 +286,7 @@ def test_the_mixed_ice_recipe_is_the_shipped_woi_recipe_but_for_a_fifth_of_its_i
     from woi.rl.cli import apply_overrides
     from woi.rl.schedule import get_schedule, overrides_at
 
-    shipped, mixed = get_schedule("shipped_cpu_woi").stages, get_schedule("cpu_woi_mixed_ice").stages
+    shipped, mixed = get_schedule("cpu_woi_ice").stages, get_schedule("cpu_woi_mixed_ice").stages
     assert mixed[:-1] == shipped[:-1] and mixed[-1].until == shipped[-1].until
     fields = {}
     for name, stages in (("shipped", shipped), ("mixed", mixed)):
@@ -317,6 +317,7 @@ def test_the_cpu_network_is_the_shipped_policys_and_the_base_overrides_give_tabl
     from woi.configs.presets import CPU_BASE_NETWORK_OVERRIDES
     from woi.rl.checkpoint import SHIPPED_POLICY
     from woi.rl.cli import apply_overrides
+    from woi.rl.schedule import get_schedule
 
     def network(exp_dict):
         model = exp_dict["train"]["model"]
@@ -327,7 +328,10 @@ def test_the_cpu_network_is_the_shipped_policys_and_the_base_overrides_give_tabl
     def sizes_of(exp):
         return network({"train": asdict(exp.train), "env": asdict(exp.env)})
 
-    assert network(load_checkpoint(SHIPPED_POLICY)["experiment"]) == sizes_of(experiment("cpu", "woi"))
+    # the shipped WoI policy is the preset's network; its recipe's first stage lengthens the estimator window
+    shipped_woi = experiment("cpu", "woi")
+    apply_overrides(shipped_woi, list(get_schedule("shipped_cpu_woi").stages[0].overrides))
+    assert network(load_checkpoint(SHIPPED_POLICY)["experiment"]) == sizes_of(shipped_woi)
     ablation = experiment("cpu", "wo_vlm")
     shipped_ablation = network(load_checkpoint(SHIPPED_POLICY.parent / "cpu_wo_vlm.pt")["experiment"])
     assert sizes_of(ablation) != shipped_ablation

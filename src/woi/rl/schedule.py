@@ -105,10 +105,11 @@ WOI_FROM_WO_VLM_CPU: tuple[Stage, ...] = (
           "ice stage: uniform mu in [0.1, 0.15], pushes up to 0.3 m/s, 500 iterations"),
 )
 
-# The recipe of src/woi/checkpoints/cpu_woi.pt: the cpu preset's
-# WoI from scratch through SHIPPED_WOI_CPU's stages on the preset's 2 PPO epochs, then WOI_FROM_WO_VLM_CPU's
-# general mix and ice stage: 6400 iterations = 39.3M env steps, ≈ 1.3 h here. The shipped one branched
-# its last 700 iterations off the 5700 (`--resume --reseed 1`), the best of three draws of them.
+# The recipe of the cpu policy shipped before the friction-aware one (git show 3ddeeb5:src/woi/checkpoints/cpu_woi.pt):
+# the cpu preset's WoI from scratch through SHIPPED_WOI_CPU's stages on the preset's 2 PPO epochs, then
+# WOI_FROM_WO_VLM_CPU's general mix and ice stage: 6400 iterations = 39.3M env steps, ≈ 1.3 h here. That one
+# branched its last 700 iterations off the 5700 (`--resume --reseed 1`), the best of three draws of them. Its
+# ice-only last stage made it an ice specialist: μ_est 0.12–0.13 on every floor, 0.4 m/s everywhere.
 WOI_CPU: tuple[Stage, ...] = (Stage(1050, (), "preset defaults: learns to stand"), *SHIPPED_WOI_CPU[1:],
                               *WOI_FROM_WO_VLM_CPU)
 
@@ -117,7 +118,7 @@ WOI_CPU: tuple[Stage, ...] = (Stage(1050, (), "preset defaults: learns to stand"
 # fresh draws of the stage lost the walk on μ = 1.0 (22 and 31 % success, mean of its last 10 checkpoints); with
 # the high-μ fifth four of four kept it (87–98 %), and ice gained or held. Single checkpoints still dip, so a
 # retrain picks among the stage's (`woi select`); picked, ice is level with the ice-only stage's picks (≈ 85 % on
-# μ = 0.1) and every pick walks on μ = 1.0. The recipe to retrain with; WOI_CPU stays the shipped policy's.
+# μ = 0.1) and every pick walks on μ = 1.0.
 # The ice stage's own overrides, then (later ones win) its floors split: the uniform type's range becomes the high
 # fifth and the ice type draws the four fifths.
 MIXED_ICE_STAGE = Stage(WOI_CPU[-1].until, (
@@ -152,6 +153,18 @@ AWARE_CPU: tuple[Stage, ...] = (
                  "env.friction.p_random_tiles=0.2", "env.friction.p_ice=0.5", "env.friction.ice_range=[0.1,0.15]",
                  "env.friction.curriculum_steps=0", "env.domain_rand.push_max_vel=0.5"),
           "the general mix (uniform mu in [0.1, 1.0], transitions both ways) with an ice third, 0.5 m/s pushes"),
+)
+
+# The recipe of src/woi/checkpoints/cpu_woi.pt: cpu_woi_aware to 6400, then two short stages that lift ice with no
+# single-friction stage. The cap at 4 × μ with half the episodes on ice holds the ice walk (63 → 92 % on μ = 0.1 at
+# 100 episodes); yaw tracking doubled cuts the spin-outs that were most of its ice falls (4.6 → 3.0 % of episodes).
+# Its 6950 ships, `woi select`'s pick of the stage's last four. No third stage: both tracking terms at 4.0 after it
+# (the 29-DoF route's last stage) made it 1 s faster and 3–4 points worse on ice.
+AWARE_FT4_STAGE = Stage(6700, ("env.rewards.safe_speed_per_mu=4.0", "env.friction.p_ice=1.0",
+                               "train.eval_interval=0"), "speed cap 4 x mu (0.4 m/s on ice), half the episodes on ice")
+AWARE_YAW_CPU: tuple[Stage, ...] = (
+    *AWARE_CPU, AWARE_FT4_STAGE,
+    Stage(6950, ("env.rewards.scales.tracking_ang_vel=3.0",), "yaw tracking x2: its ice falls were spin-outs"),
 )
 
 # cpu_woi_aware with legged_gym's air-time term from the moment walking is learnt: on the aware recipe the policy taps
@@ -201,8 +214,14 @@ SHIPPED_PAPER_WOI: tuple[Stage, ...] = (
 
 SCHEDULES: dict[str, Schedule] = {
     "shipped_cpu_woi": Schedule(
-        "cpu", WOI_CPU, "the shipped WoI policy's recipe, from scratch to 6400 (39.3M env steps)",
+        "cpu", AWARE_YAW_CPU,
+        "the shipped WoI policy's recipe: cpu_woi_aware, then the speed cap at 4 x mu with more ice, then yaw "
+        "tracking x2, from scratch to 6950 (42.7M env steps)",
         ships=("cpu_woi.pt --method woi",)),
+    "cpu_woi_ice": Schedule(
+        "cpu", WOI_CPU,
+        "the WoI policy shipped before the friction-aware one: an ice-only last stage, so it reads ice and walks "
+        "0.4 m/s on every floor (to 6400)"),
     "shipped_cpu_ablations": Schedule(
         "cpu", SHIPPED_CPU_ABLATIONS,
         "the shipped ablations' recipe (base network, 5 PPO epochs, to 5700): Table 3 for any --method",
@@ -217,7 +236,7 @@ SCHEDULES: dict[str, Schedule] = {
         ships=("cpu_legged_gym.pt --method legged_gym",)),
     "cpu_woi_mixed_ice": Schedule(
         "cpu", WOI_CPU_MIXED_ICE,
-        "shipped_cpu_woi with a fifth of its ice stage on high friction: the surer recipe to retrain with"),
+        "cpu_woi_ice with a fifth of its ice stage on high friction (surer on μ = 1.0 than cpu_woi_ice)"),
     "cpu_woi_aware": Schedule(
         "cpu", AWARE_CPU,
         "a friction-aware WoI from scratch: 25-step estimator, gait clock, mu-capped speed, no single-friction "
@@ -234,7 +253,7 @@ SCHEDULES: dict[str, Schedule] = {
         start_from="woi widen results/aware_s0/ft4_06700.pt --preset paper --run-dir RUN_DIR, then --resume"),
     "cpu_woi_from_wo_vlm": Schedule(
         "cpu", WOI_FROM_WO_VLM_CPU,
-        "shipped_cpu_woi's last 700 iterations, continuing a w/o VLM run (woi widen --add-mu-pred) or a "
+        "cpu_woi_ice's last 700 iterations, continuing a w/o VLM run (woi widen --add-mu-pred) or a "
         "run of the ablations' stages (--resume from its 5650 or 5700)",
         starts_at=5650,
         # The shipped cpu_wo_vlm.pt is a slim policy (no critic or optimiser); its full training checkpoint is
@@ -245,7 +264,7 @@ SCHEDULES: dict[str, Schedule] = {
 
 # Old names, kept for run dirs and commands that use them: a rename (the same schedule), or the ablations'
 # stages on the preset's own network, which the shipped ablations' recipe replaced.
-RENAMED = {"woi_cpu": "shipped_cpu_woi", "shipped_dwl_cpu": "shipped_cpu_dwl",
+RENAMED = {"woi_cpu": "cpu_woi_ice", "shipped_dwl_cpu": "shipped_cpu_dwl",
            "woi_cpu_mixed_ice": "cpu_woi_mixed_ice", "woi_from_wo_vlm_cpu": "cpu_woi_from_wo_vlm"}
 RETIRED = {"shipped_woi_cpu": (
     Schedule("cpu", SHIPPED_WOI_CPU, "the ablations' stages on the preset's own network"),
