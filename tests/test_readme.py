@@ -35,12 +35,15 @@ def test_readme_figures_are_what_the_script_generates():
         "README.md's results are stale: run python scripts/readme_results.py"
 
 
+def _eval_metadata(folder: Path) -> dict:
+    return json.loads((folder / "results_woi.json").read_text())["metadata"]
+
+
 def test_the_woi_column_is_the_shipped_cpu_policy():
     """The README's WoI column names cpu_woi.pt: the evaluated actor must be that file's."""
     from woi.rl.checkpoint import SHIPPED_POLICY
     from woi.rl.policy import load_policy
-    meta = json.loads((_script().RESULTS / "results_woi.json").read_text())["metadata"]
-    assert meta["actor_sha256"] == load_policy(SHIPPED_POLICY).weights_sha256()
+    assert _eval_metadata(_script().RESULTS)["actor_sha256"] == load_policy(SHIPPED_POLICY).weights_sha256()
 
 
 def test_the_29_dof_figures_are_of_the_shipped_file():
@@ -49,9 +52,9 @@ def test_the_29_dof_figures_are_of_the_shipped_file():
     from woi.rl.policy import load_policy
     shipped = load_policy(SHIPPED_PAPER_POLICY).weights_sha256()
     for folder in (_script().PAPER_POLICY, _script().PAPER_PUSH):
-        meta = json.loads((folder / "results_woi.json").read_text())["metadata"]
-        assert meta["actor_sha256"] == shipped, folder
-    assert meta["eval"]["push_interval_s"] > 0 and meta["eval"]["push_max_vel"] > 0   # PAPER_PUSH was pushed
+        assert _eval_metadata(folder)["actor_sha256"] == shipped, folder
+    push = _eval_metadata(_script().PAPER_PUSH)["eval"]
+    assert push["push_interval_s"] > 0 and push["push_max_vel"] > 0   # PAPER_PUSH was pushed
 
 
 def test_the_29_dof_limitation_names_each_missed_target():
