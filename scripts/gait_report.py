@@ -1,6 +1,10 @@
-"""Gait report of a policy on uniform μ: cadence, stance length, gait-clock agreement and how much a
-planted foot moves. It explains E_slip: a foot counts as slipping when it moves faster than v_slip
-while in contact, which a tapping gait does on any μ. Prints JSON.
+"""Gait report of a policy on uniform μ: cadence, stance length, gait-clock agreement, how much a
+planted foot moves, and how left/right symmetric the walk is. It explains E_slip: a foot counts as
+slipping when it moves faster than v_slip while in contact, which a tapping gait does on any μ. Prints JSON.
+
+Symmetry: `mirror_discrepancy` is the policy's mirror loss on its own states, mean (π(m(o)) − m(π(o)))²
+over mean π(o)² (0: a symmetric policy); `leg_mean_angle_gap_rad` is, per leg joint, the left leg's mean
+angle minus the mirrored right leg's (a limp shows as a gap in hip pitch and knee).
 
   python scripts/gait_report.py src/woi/checkpoints/cpu_woi.pt --mu 1.0 0.1
   python scripts/gait_report.py CKPT --mu 1.0 --impratio 10     # the same on an elliptic friction cone
@@ -20,11 +24,13 @@ import numpy as np
 import torch
 
 from woi.envs.locomotion import LocomotionEnv
+from woi.envs.symmetry import mirror_for
 from woi.eval.config import EvalConfig, EvalThresholds
 from woi.eval.metrics import contact_from_force
 from woi.eval.runner import eval_env_config, use_scenario_field
 from woi.eval.scenarios import Scenario
 from woi.rl.policy import load_policy
+from woi.rl.symmetry import augment
 
 
 def runs_of(flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -42,20 +48,28 @@ def record(policy, mu: float, envs: int, steps: int, impratio: float | None):
             model.opt.cone, model.opt.impratio = mujoco.mjtCone.mjCONE_ELLIPTIC, impratio
     use_scenario_field(env, Scenario.uniform(mu))
     obs = env.reset_all()
-    rec = {k: [] for k in ("force", "speed", "pos", "clock", "alive")}
+    rec = {k: [] for k in ("force", "speed", "pos", "clock", "alive", "q", "mirror_sq", "action_sq")}
+    mirror = mirror_for(tuple(env.sim.joint_names))
     alive = torch.ones(envs, dtype=torch.bool)
     with torch.no_grad():
         for _ in range(steps):
-            obs, _, dones, _ = env.step(policy.act(obs))
+            actions = policy.act(augment(env, obs)[0])    # the states and their mirror images, in one batch
+            actions, on_mirror = actions[:envs], actions[envs:]
+            rec["mirror_sq"].append((on_mirror - mirror.actions(actions)).square().mean(dim=1).numpy())
+            rec["action_sq"].append(actions.square().mean(dim=1).numpy())
+            obs, _, dones, _ = env.step(actions)
             s = env.step_state
+            rec["q"].append((s.joint_pos - env.default_joint_pos).numpy().copy())
             rec["force"].append(s.foot_force[..., 2].numpy().copy())
             rec["speed"].append(s.foot_vel[..., :2].norm(dim=-1).numpy().copy())
             rec["pos"].append(s.foot_pos[..., :2].numpy().copy())
             rec["clock"].append(env.clock_stance().numpy().copy())
             alive &= ~dones
             rec["alive"].append(alive.numpy().copy())
+    rec["joint_names"], rec["mirror"] = list(env.sim.joint_names), mirror
     env.close()
-    return {k: np.stack(v) for k, v in rec.items()}   # (T, N, F) or (T, N)
+    return {k: (np.stack(v) if isinstance(v, list) and k != "joint_names" else v)
+            for k, v in rec.items()}   # (T, N, F), (T, N) or (T, N, J)
 
 
 def report(rec: dict, dt: float, skip: int, thresholds: EvalThresholds) -> dict:
@@ -97,6 +111,21 @@ def report(rec: dict, dt: float, skip: int, thresholds: EvalThresholds) -> dict:
         "path_per_stance_median_m": float(np.median(path)) if path else float("nan"),
         "double_support_share": float((contact.all(axis=2) & alive[..., 0]).sum() / alive.sum()),
         "survived_share": float(rec["alive"][-1].mean()),
+        **symmetry(rec, skip),
+    }
+
+
+def symmetry(rec: dict, skip: int) -> dict:
+    alive = rec["alive"][skip:]
+    q = rec["q"][skip:][alive]                                    # (alive steps, J)
+    mean = torch.as_tensor(q.mean(axis=0))
+    gap = (mean - rec["mirror"].actions(mean)).numpy()           # left minus mirrored right, and vice versa
+    names = rec["joint_names"]
+    legs = [i for i, n in enumerate(names) if n.startswith("left_") and ("hip" in n or "knee" in n or "ankle" in n)]
+    return {
+        "mirror_discrepancy": float(rec["mirror_sq"][skip:][alive].mean() / rec["action_sq"][skip:][alive].mean()),
+        "leg_mean_angle_gap_rad": {names[i].removeprefix("left_").removesuffix("_joint"): round(float(gap[i]), 3)
+                                   for i in legs},
     }
 
 

@@ -52,9 +52,19 @@ class PPOConfig:
 
 
 @dataclass
+class SymmetryConfig:
+    """Left/right symmetry through rsl_rl's Symmetry (woi.rl.symmetry). Off by default: no shipped policy
+    was trained with it."""
+    augment: bool = False              # append every minibatch's mirror to the PPO loss (twice the update work)
+    mirror_loss_coeff: float = 0.0     # > 0: weight of the MSE between the policy's mean on a mirrored state
+                                       # and the mirrored mean
+
+
+@dataclass
 class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    symmetry: SymmetryConfig = field(default_factory=SymmetryConfig)
     num_steps_per_env: int = 24
     max_iterations: int = 3000
     save_interval: int = 50           # iterations between checkpoints
@@ -77,9 +87,20 @@ class TrainConfig:
         self.model.validate()
         if self.num_steps_per_env < 1:
             raise ValueError(f"num_steps_per_env = {self.num_steps_per_env}: must be >= 1")
+        if self.symmetry.mirror_loss_coeff < 0:
+            raise ValueError(f"symmetry.mirror_loss_coeff = {self.symmetry.mirror_loss_coeff}: must be >= 0")
+        if (self.symmetry.augment or self.symmetry.mirror_loss_coeff > 0) and self.model.actor == "dwl":
+            raise ValueError("symmetry with model.actor = 'dwl': its world-model latent has no mirror")
         if self.eval_interval < 0 or self.eval_episodes < 1:
             raise ValueError(f"eval_interval = {self.eval_interval}, eval_episodes = {self.eval_episodes}: "
                              "need eval_interval >= 0 and eval_episodes >= 1")
+
+    def _symmetry_cfg(self) -> dict | None:
+        s = self.symmetry
+        if not (s.augment or s.mirror_loss_coeff > 0):
+            return None
+        return {"data_augmentation_func": "woi.rl.symmetry:augment", "use_data_augmentation": s.augment,
+                "use_mirror_loss": s.mirror_loss_coeff > 0, "mirror_loss_coeff": s.mirror_loss_coeff}
 
     def rsl_rl_dict(self, obs_keys) -> dict:
         """The dict rsl_rl's PPO.construct_algorithm expects."""
@@ -105,6 +126,6 @@ class TrainConfig:
             "critic": {"class_name": "rsl_rl.models:MLPModel", "hidden_dims": list(m.critic_hidden_dims),
                        "activation": m.activation, "obs_normalization": True},
             "algorithm": {"class_name": "woi.rl.ppo:AuxiliaryPPO", **asdict(p), "rnd_cfg": None,
-                          "symmetry_cfg": None},
+                          "symmetry_cfg": self._symmetry_cfg()},
             "multi_gpu": None,
         }
