@@ -249,12 +249,35 @@ def test_schedule_replays_its_overrides_stage_by_stage_and_resumes_inside_a_stag
     assert records["stage_03_until_00005.json"]["experiment"]["train"]["ppo"]["entropy_coef"] == 0.002
     assert records["stage_03_until_00005.json"]["schedule"] == "tiny"
     plain = [a for a in common if a not in ("--schedule", "tiny")]
-    with pytest.raises(SystemExit, match="follows schedule 'tiny'"):   # would train past the schedule
+    with pytest.raises(SystemExit, match="resume it with --schedule tiny$"):   # would train past the schedule
         main(plain + ["--resume"])
     with pytest.raises(SystemExit, match="drop --iterations"):
         main(common + ["--resume", "--iterations", "3"])
     with pytest.raises(SystemExit, match="tuned for --preset cpu"):
         main(common + ["--resume", "--preset", "paper"])
+
+
+def test_a_run_keeps_the_stages_it_began_with_when_its_schedule_name_changes_hands(tmp_path, monkeypatch):
+    from woi.cli import main
+    from woi.rl import schedule
+
+    began = schedule.Schedule("cpu", (schedule.Stage(1), schedule.Stage(3, ("env.rewards.scales.termination=-100",))))
+    monkeypatch.setitem(schedule.SCHEDULES, "tiny", began)
+    run = tmp_path / "run"
+    common = ["train", "--num-envs", "8", "--steps-per-env", "4", "--save-interval", "1",
+              "--run-dir", str(run), "--method", "wo_vlm"]
+    assert main(common + ["--schedule", "tiny", "--time-limit", "0.0001"]) == 0    # one iteration
+    # The recipe moves to another name and a new one takes "tiny": resuming under "tiny" is refused.
+    monkeypatch.setitem(schedule.SCHEDULES, "tiny", schedule.Schedule("cpu", (schedule.Stage(3),)))
+    monkeypatch.setitem(schedule.SCHEDULES, "tiny_then", began)
+    with pytest.raises(SystemExit, match="schedule 'tiny_then''s today: resume it with --schedule tiny_then"):
+        main(common + ["--schedule", "tiny", "--resume"])
+    assert main(common + ["--schedule", "tiny_then", "--resume"]) == 0
+    final = load_checkpoint(run / "checkpoints" / "latest.pt")
+    assert final["iteration"] == 3 and final["experiment"]["env"]["rewards"]["scales"]["termination"] == -100
+    monkeypatch.delitem(schedule.SCHEDULES, "tiny_then")
+    with pytest.raises(SystemExit, match="no schedule has today"):
+        main(common + ["--schedule", "tiny", "--resume"])
 
 
 def test_plain_run_trains_its_iterations_and_a_resume_adds_more(tmp_path):

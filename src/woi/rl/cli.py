@@ -219,7 +219,7 @@ def _train(namespace: argparse.Namespace) -> int:
     import time  # noqa: PLC0415
 
     from woi.eval.selection import PeriodicSelection  # noqa: PLC0415 — the command hands training its judge
-    from woi.rl.schedule import Stage, overrides_at, schedule_name_today  # noqa: PLC0415
+    from woi.rl.schedule import Stage, overrides_at, schedule_name_today, schedule_with_stages, stages_digest  # noqa: PLC0415
     from woi.rl.trainer import Trainer  # noqa: PLC0415 — keeps `woi --help` fast
 
     args, given = parse_train_args(list(namespace.argv))
@@ -232,12 +232,20 @@ def _train(namespace: argparse.Namespace) -> int:
         raise SystemExit(f"{run_dir} already holds a run; pass --resume to continue it or choose --run-dir")
     name = schedule_name_today(args.schedule) if args.schedule else None
     marker = run_dir / SCHEDULE_MARKER
-    followed = json.loads(marker.read_text())["schedule"] if args.resume and marker.exists() else None
-    if followed is not None and schedule_name_today(followed) != name:
-        # A schedule run resumed without it would train past the schedule's end with its last settings.
+    record = json.loads(marker.read_text()) if args.resume and marker.exists() else {}
+    followed, digest = record.get("schedule"), record.get("stages")
+    schedule = _checked_schedule(args) if args.schedule else None
+    # A schedule run resumed without its schedule would train past the end with its last settings; one
+    # resumed under a name that now holds other stages (renamed, replaced) would change recipe mid-way.
+    # The run dir keeps a fingerprint of the stages it began with; an older one only the name.
+    if digest is not None and (schedule is None or stages_digest(schedule) != digest):
+        now = schedule_with_stages(digest)
+        raise SystemExit(f"{run_dir} began schedule {followed!r} on stages "
+                         + (f"that are schedule {now!r}'s today: resume it with --schedule {now}" if now else
+                            "that no schedule has today: continue it with --iterations and --set"))
+    if digest is None and followed is not None and schedule_name_today(followed) != name:
         raise SystemExit(f"{run_dir} follows schedule {followed!r}: "
                          f"resume it with --schedule {schedule_name_today(followed)}")
-    schedule = _checked_schedule(args) if args.schedule else None
     deadline = time.time() + args.time_limit * 60 if args.time_limit else None
     if args.reseed is not None and not args.resume:
         raise SystemExit(f"--reseed {args.reseed}: only with --resume (a new run takes --seed)")
@@ -259,7 +267,7 @@ def _train(namespace: argparse.Namespace) -> int:
     if schedule is not None:
         # Recorded once every check has passed, so that a resume without the schedule is refused.
         run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / SCHEDULE_MARKER).write_text(json.dumps({"schedule": followed or args.schedule}))
+        marker.write_text(json.dumps({"schedule": followed or args.schedule, "stages": stages_digest(schedule)}))
     iteration = start
     while (found := overrides_at(stages, iteration)) is not None:
         stage, overrides = found

@@ -12,6 +12,8 @@ Names say what a schedule is: `shipped_<checkpoint>` is the recipe of a policy t
 
 from __future__ import annotations
 
+import hashlib
+import json
 import sys
 from dataclasses import dataclass
 from itertools import pairwise
@@ -270,6 +272,19 @@ RETIRED = {"shipped_woi_cpu": (
     Schedule("cpu", SHIPPED_WOI_CPU, "the ablations' stages on the preset's own network"),
     "the shipped ablations' stages on the preset's own network (the lean one for WoI); the shipped ablations' "
     "recipe, with their base network, is shipped_cpu_ablations")}
+
+
+def stages_digest(schedule: Schedule) -> str:
+    """A short fingerprint of a schedule's stages: a run dir keeps it, so a resume notices a recipe that
+    changed under the same name."""
+    stages = [[s.until, list(s.overrides)] for s in schedule.stages]
+    return hashlib.sha256(json.dumps([schedule.starts_at, stages]).encode()).hexdigest()[:12]
+
+
+def schedule_with_stages(digest: str) -> str | None:
+    """Today's name of the schedule whose stages have this fingerprint, if one has."""
+    known = [*SCHEDULES.items(), *((name, schedule) for name, (schedule, _) in RETIRED.items())]
+    return next((name for name, s in known if stages_digest(s) == digest), None)
 
 
 def schedule_name_today(name: str) -> str:
