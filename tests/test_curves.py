@@ -14,6 +14,7 @@ from woi.rl.curve import (
     load_history,
     panel_title,
     plot_curves,
+    plotted_panels,
     window_means,
     write_curve_csv,
 )
@@ -104,6 +105,16 @@ def test_overlay_writes_png_and_rejects_bad_axes(tmp_path):
         plot_curves(runs, tmp_path / "d.png", x="iterations")
     with pytest.raises(ValueError, match="smooth = 0"):
         plot_curves(runs, tmp_path / "d.png", smooth=0)
+
+
+def test_the_mirror_loss_panel_appears_only_for_a_run_that_logged_it(tmp_path):
+    plain = _history(5, 1.0)
+    labels = [label for _, label in plotted_panels({"plain": plain})]
+    assert "mirror loss (left/right symmetry)" not in labels and "mean episode reward" in labels
+    mirrored = [{**r, "loss/symmetry": 0.1} for r in plain]
+    labels = [label for _, label in plotted_panels({"plain": plain, "mirrored": mirrored})]
+    assert labels[-1] == "mirror loss (left/right symmetry)"
+    assert plot_curves({"mirrored": mirrored}, tmp_path / "m.png").stat().st_size > 10_000
 
 
 def test_a_constant_panel_names_its_value_in_the_title():

@@ -26,6 +26,7 @@ PANELS = (
     (tuple(f"loss/{k}" for k in AUX_LOSSES), "auxiliary loss (estimator / world-model MSE)"),
     ("Curriculum/mu_low", "lowest μ in the draw"),
     ("steps_per_s", "env steps / s"),
+    ("loss/symmetry", "mirror loss (left/right symmetry)"),
 )
 # Panels on a log scale: the first iterations' MSE is ~50x the rest, and on a linear axis it flattens what follows.
 LOG_PANELS = frozenset({"auxiliary loss (estimator / world-model MSE)"})
@@ -182,6 +183,16 @@ def panel_title(label: str, values: set) -> str:
     return f"{label}: {next(iter(values)):g} throughout" if len(values) == 1 else label
 
 
+def plotted_panels(histories: dict[str, list[dict]]) -> list[tuple]:
+    """The PANELS some run logged (the mirror loss exists only for runs trained with symmetry); all of the
+    first six when none did, so that an empty figure still has its frame."""
+    def logged(keys) -> bool:
+        keys = (keys,) if isinstance(keys, str) else keys
+        return any(k in r for h in histories.values() for r in h for k in keys)
+
+    return [p for p in PANELS if logged(p[0])] or list(PANELS[:6])
+
+
 def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "env_steps", smooth: int = 1) -> Path:
     """Each run's curve in every panel, against `x` ("env_steps" or "hours"); a legend when there are several."""
     if x not in X_AXES:
@@ -191,12 +202,16 @@ def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "en
     from matplotlib.figure import Figure  # noqa: PLC0415
 
     x_label, x_of = X_AXES[x]
-    fig = Figure(figsize=(12, 6.5), constrained_layout=True)
-    axes = fig.subplots(2, 3).flatten()
+    panels = plotted_panels(histories)
+    cols = (len(panels) + 1) // 2
+    fig = Figure(figsize=(4 * cols, 6.5), constrained_layout=True)
+    axes = fig.subplots(2, cols).flatten()
+    for ax in axes[len(panels):]:
+        ax.set_axis_off()
     labelled = False   # the resume line's legend entry, once: whether any run has a resume
-    panel_ys: list[set] = [set() for _ in PANELS]   # each panel's values over every run: is it constant?
+    panel_ys: list[set] = [set() for _ in panels]   # each panel's values over every run: is it constant?
     for name, history in histories.items():
-        for ax, (keys, _), seen in zip(axes, PANELS, panel_ys):
+        for ax, (keys, _), seen in zip(axes, panels, panel_ys):
             keys = (keys,) if isinstance(keys, str) else keys   # the first key a method logs
             key = next((k for k in keys if history and k in history[-1]), keys[0])
             pts = [(x_of(r), r[key]) for r in history
@@ -207,11 +222,11 @@ def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "en
                 seen.update(ys)
         by_iteration = {r["iteration"]: r for r in history}
         for it in restarts(history):
-            for ax in axes:
+            for ax in axes[:len(panels)]:
                 ax.axvline(x_of(by_iteration[it]), color="0.5", ls=":", lw=0.8,
                            label=None if labelled or ax is not axes[0] else "resume: every env starts over")
             labelled = True
-    for ax, (_, label), ys in zip(axes, PANELS, panel_ys):
+    for ax, (_, label), ys in zip(axes, panels, panel_ys):
         ax.set_title(panel_title(label, ys), fontsize=10)
         ax.set_xlabel(x_label)
         if label in LOG_PANELS and ax.has_data():
