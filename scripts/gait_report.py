@@ -145,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     policy = load_policy(args.checkpoint)
     th = EvalConfig().thresholds
-    out = {"checkpoint": args.checkpoint, "method": policy.exp.method, "envs": args.envs, "steps": args.steps,
+    out = {"checkpoint": args.checkpoint, "actor_sha256": policy.weights_sha256(), "method": policy.exp.method,
+           "envs": args.envs, "steps": args.steps,
            "skip": args.skip, "impratio": args.impratio,
            "gait_clock": {"period_s": policy.exp.env.observations.gait_period_s,
                           "stance_fraction": policy.exp.env.observations.stance_fraction}}

@@ -31,6 +31,10 @@ PAPER_POLICY = ROOT / "results" / "paper_ft4" / "eval1000_16150"
 # The same file pushed (`--push 5 0.5 --scenarios mu=1.0 --episodes 300 --seed 1 --out PAPER_PUSH`): a G1 owner's
 # question that the paper's suite does not ask.
 PAPER_PUSH = ROOT / "results" / "paper_ft4" / "eval300_16150_push_seed1"
+# `python scripts/gait_report.py CKPT --mu 1.0 0.5 0.1` of each shipped policy: whether it walks symmetrically
+# (test_readme checks that each is of the shipped file).
+GAIT = {"cpu": ROOT / "results" / "symmetry" / "gait_cpu_woi.json",
+        "paper": ROOT / "results" / "symmetry" / "gait_paper_woi.json"}
 README = ROOT / "README.md"
 BLOCKS = ("results", "limitations")   # <!-- NAME:begin --> … <!-- NAME:end --> in README.md
 
@@ -129,13 +133,14 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
         f"- **Ice is below the paper**: {ice['E_succ']:.1f} / {step['E_succ']:.1f} % success on μ = 0.1 / 1.0 → 0.1 "
         f"against {ice['E_succ_paper']:g} / {step['E_succ_paper']:g} %, and a retrain is less sure: its last stage is "
         "a draw, so pick among its checkpoints with `woi select`.",
-        f"- **Friction-aware, but it taps**: its estimator tracks the floor (mean μ_est {ice['mu_est_mean']:.2f} on "
+        f"- **Friction-aware, but it {gait_words(GAIT['cpu'])}**: its estimator tracks the floor (mean μ_est "
+        f"{ice['mu_est_mean']:.2f} on "
         f"μ = 0.1 to {grip['mu_est_mean']:.2f} on 1.0) and it walks faster where friction allows "
         f"({ice['v_forward']:.2f} m/s on μ = 0.1 to {grip['v_forward']:.2f} on 1.0 when told "
         f"{protocol['command'][0]:g} m/s; T_trial {grip['T_trial']:.1f} s on μ = 1.0 against "
         f"{grip['T_trial_paper_table1']:g} s), on a tapping gait: median stance {span(stance, '.2f')} s, E_slip "
-        f"{span(slips, '.0f')} % against {min(paper_slips):g}–{max(paper_slips):g} % "
-        "([the record](docs/training/estimator.md)).",
+        f"{span(slips, '.0f')} % against {min(paper_slips):g}–{max(paper_slips):g} %, {limp(GAIT['cpu'])} "
+        "([the record](docs/training/estimator.md); [the limp](docs/training/gait.md#item-79)).",
         f"- **The light predictors are not yet real-world sensors**: real photos cover {len(surfaces)} of the 10 "
         "surfaces, and on "
         "photo sources they never trained on both miss every target; the better, a frozen ImageNet backbone "
@@ -151,6 +156,28 @@ def render_limitations(results_dir: Path = RESULTS) -> str:
 # The 29-DoF policy's targets: success on ice, success elsewhere, T_trial where friction allows (5 m at 1 m/s).
 PAPER_ICE_CELLS, PAPER_ICE_SUCCESS, PAPER_SUCCESS = ("mu=0.1", "1.0->0.1"), 97.0, 99.5
 PAPER_FAST_CELLS, PAPER_T_TRIAL_S = ("mu=0.5", "mu=0.8", "mu=1.0"), 7.0
+
+
+LIMP_KNEE_GAP_RAD = 0.05   # mean knee angles further apart than this, left against mirrored right, read as a limp
+
+
+def knee_gaps(gait_report: Path) -> list[float]:
+    """Left minus right mean knee angle per μ of a scripts/gait_report.py output."""
+    report = json.loads(gait_report.read_text())
+    return [r["leg_mean_angle_gap_rad"]["knee"] for k, r in report.items() if k.startswith("mu=")]
+
+
+def gait_words(gait_report: Path) -> str:
+    return "taps and limps" if max(abs(g) for g in knee_gaps(gait_report)) > LIMP_KNEE_GAP_RAD else "taps"
+
+
+def limp(gait_report: Path) -> str:
+    """Which knee the walk keeps more bent, and by how much, over the report's μ."""
+    gaps = knee_gaps(gait_report)
+    if max(abs(g) for g in gaps) <= LIMP_KNEE_GAP_RAD:
+        return f"with both knees alike (within {LIMP_KNEE_GAP_RAD:g} rad)"
+    bent, straight = ("right", "left") if sum(gaps) < 0 else ("left", "right")
+    return f"with the {bent} knee bent {span([abs(g) for g in gaps], '.2f')} rad more than the {straight} on average"
 
 
 def span(values: list[float], fmt: str) -> str:
@@ -193,13 +220,14 @@ def _paper_bullet(paper: dict, paper_meta: dict, push: dict) -> str:
     verdict = f"T_trial is {span(fast, '.1f')} s from μ = 0.5 and success {span(succ, '.1f')} % on every cell"
     if missed:
         verdict += f"; it misses {'a target' if len(missed) == 1 else f'{len(missed)} targets'}: {', '.join(missed)}"
-    return (f"- **The 29-DoF policy {'is near its targets, not at them' if missed else 'meets its targets but taps'}"
+    headline = "is near its targets, not at them" if missed else f"meets its targets but {gait_words(GAIT['paper'])}"
+    return (f"- **The 29-DoF policy {headline}"
             "**: `paper_woi.pt` drives all 29 joints (the friction-aware cpu policy widened and continued on the "
             f"`paper` physics on this CPU: {paper_meta['env_steps'] / 1e6:.1f}M env steps and "
             f"{paper_meta['wall_seconds'] / 3600:.1f} h of training in all). Its estimator tracks μ (mean μ_est "
             f"{paper['mu=0.1']['mu_est_mean']:.2f} on μ = 0.1 to {paper['mu=1.0']['mu_est_mean']:.2f} on 1.0). "
             f"{verdict}. {push_sentence(push)}. It taps (median stance {span(stance, '.2f')} s, E_slip "
-            f"{span(slips, '.0f')} %) ([the record](docs/training/paper.md)).")
+            f"{span(slips, '.0f')} %), {limp(GAIT['paper'])} ([the record](docs/training/paper.md)).")
 
 
 def render(results_dir: Path = RESULTS) -> dict[str, str]:

@@ -57,6 +57,26 @@ def test_the_29_dof_figures_are_of_the_shipped_file():
     assert push["push_interval_s"] > 0 and push["push_max_vel"] > 0   # PAPER_PUSH was pushed
 
 
+def test_the_gait_reports_are_of_the_shipped_files():
+    """The limitations' knee figures come from gait reports: each must be of the file the README names."""
+    from woi.rl.checkpoint import SHIPPED_PAPER_POLICY, SHIPPED_POLICY
+    from woi.rl.policy import load_policy
+    gait = _script().GAIT
+    for key, shipped in (("cpu", SHIPPED_POLICY), ("paper", SHIPPED_PAPER_POLICY)):
+        report = json.loads(gait[key].read_text())
+        assert report["actor_sha256"] == load_policy(shipped).weights_sha256(), gait[key]
+
+
+def test_a_knee_gap_reads_as_a_limp_only_past_its_threshold(tmp_path):
+    script = _script()
+    report = tmp_path / "gait.json"
+    for gaps, words, text in (([-0.2, -0.18], "taps and limps", "the right knee bent 0.18–0.20 rad more than the left"),
+                              ([0.01, -0.03], "taps", "both knees alike")):
+        rows = {f"mu={m}": {"leg_mean_angle_gap_rad": {"knee": g}} for m, g in zip((1, 2), gaps)}
+        report.write_text(json.dumps(rows))
+        assert script.gait_words(report) == words and text in script.limp(report)
+
+
 def test_the_29_dof_limitation_names_each_missed_target():
     script = _script()
     paper, _ = script._load_paper_policy(1000, 0)
