@@ -412,8 +412,10 @@ def test_shipped_checkpoint_is_its_recipes_config(name, checkpoint, method):
                 out[prefix + key] = list(value) if isinstance(value, tuple) else value
         return out
     want, got = flat(experiment_dict(exp)), flat(shipped["experiment"])
+    def added(key: str) -> bool:   # a field, or a whole group of fields, the code gained after the run
+        return any(key == a or key.startswith(a + ".") for a in added_since)
     differ = {k: (want.get(k), got.get(k)) for k in set(want) | set(got)
-              if want.get(k) != got.get(k) and k not in RUN_SETTINGS and k not in added_since}
+              if want.get(k) != got.get(k) and k not in RUN_SETTINGS and not added(k)}
     assert differ == {}
     assert overrides_at(stages, stages[-1].until) is None
 
