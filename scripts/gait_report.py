@@ -66,10 +66,9 @@ def record(policy, mu: float, envs: int, steps: int, impratio: float | None):
             rec["clock"].append(env.clock_stance().numpy().copy())
             alive &= ~dones
             rec["alive"].append(alive.numpy().copy())
-    rec["joint_names"], rec["mirror"] = list(env.sim.joint_names), mirror
     env.close()
-    return {k: (np.stack(v) if isinstance(v, list) and k != "joint_names" else v)
-            for k, v in rec.items()}   # (T, N, F), (T, N) or (T, N, J)
+    return {**{k: np.stack(v) for k, v in rec.items()},   # (T, N, F), (T, N) or (T, N, J)
+            "joint_names": list(env.sim.joint_names), "mirror": mirror}
 
 
 def report(rec: dict, dt: float, skip: int, thresholds: EvalThresholds) -> dict:

@@ -167,14 +167,18 @@ def knee_gaps(gait_report: Path) -> list[float]:
     return [r["leg_mean_angle_gap_rad"]["knee"] for k, r in report.items() if k.startswith("mu=")]
 
 
+def limps(gaps: list[float]) -> bool:
+    return max(abs(g) for g in gaps) > LIMP_KNEE_GAP_RAD
+
+
 def gait_words(gait_report: Path) -> str:
-    return "taps and limps" if max(abs(g) for g in knee_gaps(gait_report)) > LIMP_KNEE_GAP_RAD else "taps"
+    return "taps and limps" if limps(knee_gaps(gait_report)) else "taps"
 
 
 def limp(gait_report: Path) -> str:
     """Which knee the walk keeps more bent, and by how much, over the report's μ."""
     gaps = knee_gaps(gait_report)
-    if max(abs(g) for g in gaps) <= LIMP_KNEE_GAP_RAD:
+    if not limps(gaps):
         return f"with both knees alike (within {LIMP_KNEE_GAP_RAD:g} rad)"
     bent, straight = ("right", "left") if sum(gaps) < 0 else ("left", "right")
     return f"with the {bent} knee bent {span([abs(g) for g in gaps], '.2f')} rad more than the {straight} on average"

@@ -159,16 +159,21 @@ def _blank(num_joints: int) -> tuple[SimState, TaskContext]:
     return s, c
 
 
+def term_widths(terms, num_joints: int) -> list[int]:
+    """The columns each of `terms` takes in a group for a robot with `num_joints` joints, found by evaluating
+    the terms, so that what is built from them (column maps, mirrors) follows the terms as they change."""
+    state = _blank(num_joints)
+    return [term(*state).shape[-1] for term in terms]
+
+
 def column_map(terms, old_joints: int, new_joints: int) -> torch.Tensor:
     """Where each column of a group built from `terms` with `old_joints` joints lands in the same group
     built with `new_joints` (≥ old) joints, the new joints appended after the old ones in every
-    per-joint term. Widths come from evaluating the terms, so this follows the terms as they change."""
+    per-joint term."""
     if new_joints < old_joints:
         raise ValueError(f"column_map widens only: {old_joints} -> {new_joints} joints")
-    old_state, new_state = _blank(old_joints), _blank(new_joints)
     index, start = [], 0
-    for term in terms:
-        old_w, new_w = term(*old_state).shape[-1], term(*new_state).shape[-1]
+    for old_w, new_w in zip(term_widths(terms, old_joints), term_widths(terms, new_joints)):
         index.append(torch.arange(old_w) + start)   # per-joint terms keep the old joints first
         start += new_w
     return torch.cat(index)

@@ -6,7 +6,7 @@ joints change sign, pitch joints and the knee do not — the G1's MJCF gives bot
 axes. Vectors in the base frame keep x and z and negate y; angular velocities (pseudo-vectors) keep y
 and negate x and z. The gait clock moves half a cycle, since the right leg runs half a cycle behind the
 left. Each group's mirror is one gather and one sign per column, built from the same observation terms
-that build the group, so it follows the terms as they change.
+that build the group (their widths from `observations.term_widths`).
 """
 
 from __future__ import annotations
@@ -56,10 +56,8 @@ def _term_mirror(term, joints: tuple[torch.Tensor, torch.Tensor]):
 def group_mirror(terms, names: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:
     """(index, sign) of a flat group built by concatenating `terms` for a robot with joints `names`."""
     joints = joint_mirror(names)
-    state, context = ob._blank(len(names))
     index, sign, start = [], [], 0
-    for term in terms:
-        width = term(state, context).shape[-1]
+    for term, width in zip(terms, ob.term_widths(terms, len(names))):
         i, s = _term_mirror(term, joints)
         if len(i) != width:
             raise ValueError(f"mirror of {term.__name__!r} has {len(i)} columns, the term {width}")

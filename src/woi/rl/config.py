@@ -59,6 +59,10 @@ class SymmetryConfig:
     mirror_loss_coeff: float = 0.0     # > 0: weight of the MSE between the policy's mean on a mirrored state
                                        # and the mirrored mean
 
+    @property
+    def enabled(self) -> bool:
+        return self.augment or self.mirror_loss_coeff > 0
+
 
 @dataclass
 class TrainConfig:
@@ -89,7 +93,7 @@ class TrainConfig:
             raise ValueError(f"num_steps_per_env = {self.num_steps_per_env}: must be >= 1")
         if self.symmetry.mirror_loss_coeff < 0:
             raise ValueError(f"symmetry.mirror_loss_coeff = {self.symmetry.mirror_loss_coeff}: must be >= 0")
-        if (self.symmetry.augment or self.symmetry.mirror_loss_coeff > 0) and self.model.actor == "dwl":
+        if self.symmetry.enabled and self.model.actor == "dwl":
             raise ValueError("symmetry with model.actor = 'dwl': its world-model latent has no mirror")
         if self.eval_interval < 0 or self.eval_episodes < 1:
             raise ValueError(f"eval_interval = {self.eval_interval}, eval_episodes = {self.eval_episodes}: "
@@ -97,7 +101,7 @@ class TrainConfig:
 
     def _symmetry_cfg(self) -> dict | None:
         s = self.symmetry
-        if not (s.augment or s.mirror_loss_coeff > 0):
+        if not s.enabled:
             return None
         return {"data_augmentation_func": "woi.rl.symmetry:augment", "use_data_augmentation": s.augment,
                 "use_mirror_loss": s.mirror_loss_coeff > 0, "mirror_loss_coeff": s.mirror_loss_coeff}

@@ -183,12 +183,16 @@ def panel_title(label: str, values: set) -> str:
     return f"{label}: {next(iter(values)):g} throughout" if len(values) == 1 else label
 
 
+def _panel_keys(keys: str | tuple[str, ...]) -> tuple[str, ...]:
+    """A panel's keys: one, or one per method (each plots the first it logs)."""
+    return (keys,) if isinstance(keys, str) else keys
+
+
 def plotted_panels(histories: dict[str, list[dict]]) -> list[tuple]:
     """The PANELS some run logged (the mirror loss exists only for runs trained with symmetry); all of the
     first six when none did, so that an empty figure still has its frame."""
     def logged(keys) -> bool:
-        keys = (keys,) if isinstance(keys, str) else keys
-        return any(k in r for h in histories.values() for r in h for k in keys)
+        return any(k in r for h in histories.values() for r in h for k in _panel_keys(keys))
 
     return [p for p in PANELS if logged(p[0])] or list(PANELS[:6])
 
@@ -212,8 +216,8 @@ def plot_curves(histories: dict[str, list[dict]], path: str | Path, x: str = "en
     panel_ys: list[set] = [set() for _ in panels]   # each panel's values over every run: is it constant?
     for name, history in histories.items():
         for ax, (keys, _), seen in zip(axes, panels, panel_ys):
-            keys = (keys,) if isinstance(keys, str) else keys   # the first key a method logs
-            key = next((k for k in keys if history and k in history[-1]), keys[0])
+            keys = _panel_keys(keys)
+            key = next((k for k in keys if history and k in history[-1]), keys[0])   # the first a method logs
             pts = [(x_of(r), r[key]) for r in history
                    if key in r and not (key in _EPISODE_KEYS and _no_episode_ended(r))]
             if pts:
