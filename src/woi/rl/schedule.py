@@ -178,6 +178,18 @@ AWARE_AIR_TIME_CPU: tuple[Stage, ...] = (
           AWARE_CPU[1].note + "; swings under 0.3 s cost at touchdown (feet_air_time)"),
     *AWARE_CPU[2:])
 
+# The shipped recipe with the gait clock kept at x5.6 once standing is learnt, and the mirror loss from then on. The
+# shipped recipe halves the clock at 1050 and the policy taps within 150 iterations (stances 0.40 -> 0.18 s on
+# mu = 1.0); kept, stances stay 0.42-0.48 s with half the slip at 1400, and the mirror loss keeps the walk
+# symmetric (the shipped policy's right knee is 0.2 rad more bent). Its first stage is the shipped recipe's.
+CLOCK_CPU: tuple[Stage, ...] = (
+    AWARE_CPU[0],
+    Stage(AWARE_CPU[1].until,
+          (*(o for o in AWARE_CPU[1].overrides if not o.startswith("env.rewards.scales.contact=")),
+           "train.symmetry.mirror_loss_coeff=1.0"),
+          "gait clock kept at x5.6, mirror loss; sharp, strong velocity tracking; slower curriculum"),
+    *AWARE_YAW_CPU[2:])
+
 # The shipped ablations were trained on the base network sizes (Table 3's); the cpu preset's WoI network is
 # smaller since, so their recipe sets the base sizes back in its first stage (no-ops for the baselines' MLPs).
 SHIPPED_CPU_ABLATIONS: tuple[Stage, ...] = (
@@ -247,6 +259,9 @@ SCHEDULES: dict[str, Schedule] = {
         "cpu", AWARE_AIR_TIME_CPU,
         "an experiment, not a recipe to use: cpu_woi_aware with legged_gym's air-time term from 1050 (longer stances "
         "on high friction, more falls everywhere)"),
+    "cpu_woi_clock": Schedule(
+        "cpu", CLOCK_CPU,
+        "an experiment: shipped_cpu_woi with the gait clock kept at x5.6 and the mirror loss from 1050 (to 6950)"),
     "shipped_paper_woi": Schedule(
         "paper", SHIPPED_PAPER_WOI,
         "the shipped 29-DoF policy's recipe: a friction-aware cpu fine-tune widened to the paper preset, "
