@@ -16,7 +16,7 @@ from woi.rl.widen import add_mu_pred, widen_checkpoint
 
 def _random_state(joints: int, gen: torch.Generator, like: tuple | None = None):
     """A random one-env state and context; with `like`, its first joints (and everything else) copied."""
-    s, c = ob._blank(joints)
+    s, c = ob.blank_state(joints)
     rand = lambda t: torch.randn(t.shape, generator=gen)  # noqa: E731
     s = replace(s, **{f: rand(getattr(s, f)) for f in ("base_ang_vel", "base_lin_vel", "joint_pos", "joint_vel",
                                                         "joint_torque", "joint_torque_demand", "foot_vel")})

@@ -144,7 +144,7 @@ def estimator_dim(num_joints: int) -> int:
     return 3 + 3 + 5 * num_joints + 2
 
 
-def _blank(num_joints: int) -> tuple[SimState, TaskContext]:
+def blank_state(num_joints: int) -> tuple[SimState, TaskContext]:
     """A one-env state and context of zeros (identity orientation) with `num_joints` joints."""
     z = torch.zeros
     s = SimState(base_pos=z(1, 3), base_quat=torch.tensor([[1.0, 0.0, 0.0, 0.0]]), base_lin_vel=z(1, 3),
@@ -162,7 +162,7 @@ def _blank(num_joints: int) -> tuple[SimState, TaskContext]:
 def term_widths(terms, num_joints: int) -> list[int]:
     """The columns each of `terms` takes in a group for a robot with `num_joints` joints, found by evaluating
     the terms, so that what is built from them (column maps, mirrors) follows the terms as they change."""
-    state = _blank(num_joints)
+    state = blank_state(num_joints)
     return [term(*state).shape[-1] for term in terms]
 
 
