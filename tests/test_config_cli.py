@@ -261,10 +261,11 @@ def test_the_clock_schedule_is_the_shipped_one_but_for_the_clock_and_the_mirror_
     from woi.rl.schedule import SCHEDULES, overrides_at
     clock, shipped = SCHEDULES["cpu_woi_clock"].stages, SCHEDULES["shipped_cpu_woi"].stages
     assert [s.until for s in clock] == [s.until for s in shipped]
+    def in_force(stages, iteration):   # path -> value; later overrides win
+        return dict(o.split("=", 1) for o in overrides_at(stages, iteration)[1])
+
     for iteration in (0, 1500, 4000, 6900):
-        mine, theirs = overrides_at(clock, iteration)[1], overrides_at(shipped, iteration)[1]
-        settled = {o.split("=")[0]: o.split("=", 1)[1] for o in mine}    # later overrides win
-        base = {o.split("=")[0]: o.split("=", 1)[1] for o in theirs}
+        settled, base = in_force(clock, iteration), in_force(shipped, iteration)
         assert settled["env.rewards.scales.contact"] == "1.0"
         changed = {k for k in settled.keys() | base.keys() if settled.get(k) != base.get(k)}
         assert changed == (set() if iteration < 1050 else
